@@ -1,0 +1,5 @@
+import sys
+
+from robotapp.cli import main
+
+sys.exit(main())
