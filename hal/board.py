@@ -21,7 +21,7 @@ log = logging.getLogger("hal.board")
 KIND_OF_ROLE = {role: ("camera" if role == "ground_camera" else role) for role in DEVICE_ROLES}
 KIND_OF_ROLE["clock"] = "clock"
 
-_PACKAGES = ("hal.mock", "hal.sim", "hal.linux", "hal.linux.speech")
+_PACKAGES = ("hal.mock", "hal.sim", "hal.linux", "hal.linux.speech", "hal.replay")
 
 
 @dataclass(frozen=True)

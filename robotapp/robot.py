@@ -62,6 +62,7 @@ class GuideRobot:
         self._frame_seq: int | None = None
         self._ground_seq: int | None = None
         self._last_causes: tuple[str, ...] = ()
+        self.last_snapshot: Snapshot | None = None
         self.ticks = 0
 
     # ------------------------------------------------------------------ events
@@ -74,6 +75,7 @@ class GuideRobot:
     def tick(self, now_ns: int) -> None:
         self.now_ns = now_ns
         snap = self.sense(now_ns)
+        self.last_snapshot = snap          # what this tick sensed (the recorder reads it)
         self.assessment = self.supervisor.assess(snap)
         self.handle_commands(self.interaction.hear(snap.utterances, now_ns))
         self.guard(self.assessment)

@@ -61,3 +61,25 @@ def test_safe_state_on_exit_and_reverse_close():
     assert hal.haptic.levels.last(default=(0, 0.0))[1] == 0.0
     roles = [r for r, _ in hal.devices()]
     assert order == list(reversed(roles))
+
+
+def test_exception_in_a_tick_stops_safely_and_exits_nonzero(monkeypatch, caplog):
+    import robotapp.robot as robot_mod
+    calls = {"n": 0}
+    real_decide = robot_mod.GuideRobot.decide
+
+    def failing_decide(self, snap, a):
+        calls["n"] += 1
+        if calls["n"] == 20:
+            raise RuntimeError("bug in a stage")
+        return real_decide(self, snap, a)
+
+    monkeypatch.setattr(robot_mod.GuideRobot, "decide", failing_decide)
+    closed = []
+    import hal.mock.devices as mock_devices
+    real_close = mock_devices.MockDrive.close
+    monkeypatch.setattr(mock_devices.MockDrive, "close",
+                        lambda self: (closed.append(self.commands.last()[1]), real_close(self)))
+    assert main(["run", "--board", "boards/mock.toml", "--ticks", "100"]) == 1
+    assert closed == [(0.0, 0.0)]       # the drive was stopped before it was closed
+    assert "bug in a stage" in caplog.text and "Traceback" in caplog.text

@@ -1,0 +1,535 @@
+/*
+ * C99 kernel of the fixed-point flow core. Bit-identical to robotapp/flow/reference.py,
+ * which is the specification: every function here names the reference function it mirrors.
+ * Integer arithmetic only. Uses the buffer protocol (no NumPy headers at build time).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define MIN_LEVEL_SIZE_PX 8
+#define MAX_STEP_Q8 256
+#define MAX_SEARCH_RADIUS 15
+#define MAX_PATCH_RADIUS 7
+#define MAX_REFINE_RADIUS 7
+#define MAX_LEVELS 8
+#define GE_MAX (2 * MAX_SEARCH_RADIUS + 3)
+#define PATCH_MAX ((2 * MAX_PATCH_RADIUS + 1) * (2 * MAX_PATCH_RADIUS + 1))
+#define WIN_MAX ((2 * MAX_REFINE_RADIUS + 1) * (2 * MAX_REFINE_RADIUS + 1))
+
+typedef struct {
+    int search_radius, patch_radius, levels, min_gradient, max_points, cell_px;
+    int refine_radius, refine_iters;
+} params_t;
+
+typedef struct {
+    int h, w;
+    uint8_t *s0, *s1;
+    int16_t *ex0, *ey0, *ex1, *ey1;
+} level_t;
+
+static inline int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
+static inline int absi(int v) { return v < 0 ? -v : v; }
+/* floor(x / 256) without relying on the sign behaviour of >> */
+static inline int32_t floor_div256(int32_t x) { return x >= 0 ? (x >> 8) : -((-x + 255) >> 8); }
+/* reference.div_round: nearest, halves away from zero; d > 0 */
+static inline int64_t div_round(int64_t n, int64_t d) {
+    int64_t q = ((n < 0 ? -n : n) + d / 2) / d;
+    return n < 0 ? -q : q;
+}
+static int64_t isqrt64(int64_t n) {
+    int64_t x = 0, bit = (int64_t)1 << 62;
+    while (bit > n) bit >>= 2;
+    while (bit) {
+        if (n >= x + bit) { n -= x + bit; x = (x >> 1) + bit; } else { x >>= 1; }
+        bit >>= 2;
+    }
+    return x;
+}
+
+/* reference.smooth_u8 */
+static void smooth_u8(const uint8_t *src, int h, int w, uint8_t *dst, int32_t *tmp) {
+    for (int y = 0; y < h; ++y) {
+        const uint8_t *r = src + (size_t)y * w;
+        int32_t *t = tmp + (size_t)y * w;
+        for (int x = 0; x < w; ++x)
+            t[x] = r[x > 0 ? x - 1 : 0] + 2 * r[x] + r[x + 1 < w ? x + 1 : w - 1];
+    }
+    for (int y = 0; y < h; ++y) {
+        const int32_t *a = tmp + (size_t)(y > 0 ? y - 1 : 0) * w;
+        const int32_t *b = tmp + (size_t)y * w;
+        const int32_t *c = tmp + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
+        uint8_t *d = dst + (size_t)y * w;
+        for (int x = 0; x < w; ++x) d[x] = (uint8_t)((a[x] + 2 * b[x] + c[x] + 8) >> 4);
+    }
+}
+
+/* reference.half_u8 */
+static void half_u8(const uint8_t *src, int w, uint8_t *dst, int h2, int w2) {
+    for (int y = 0; y < h2; ++y) {
+        const uint8_t *a = src + (size_t)(2 * y) * w, *b = a + w;
+        uint8_t *d = dst + (size_t)y * w2;
+        for (int x = 0; x < w2; ++x)
+            d[x] = (uint8_t)((a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1] + 2) >> 2);
+    }
+}
+
+/* reference.gradients */
+static void gradients(const uint8_t *s, int h, int w, int16_t *ex, int16_t *ey) {
+    for (int y = 0; y < h; ++y) {
+        const uint8_t *r = s + (size_t)y * w;
+        const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w;
+        const uint8_t *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
+        int16_t *gx = ex + (size_t)y * w, *gy = ey + (size_t)y * w;
+        for (int x = 0; x < w; ++x) {
+            gx[x] = (int16_t)(r[x + 1 < w ? x + 1 : w - 1] - r[x > 0 ? x - 1 : 0]);
+            gy[x] = (int16_t)(dn[x] - up[x]);
+        }
+    }
+}
+
+static int levels_used(int h, int w, int levels) {
+    int n = 1;
+    while (n < levels && (h >> n) >= MIN_LEVEL_SIZE_PX && (w >> n) >= MIN_LEVEL_SIZE_PX) ++n;
+    return n;
+}
+
+/* reference.select_points; returns the count, writes x, y in cell order */
+static int select_points(const int16_t *ex, const int16_t *ey, int h, int w, const params_t *p,
+                         int margin, int32_t *xs, int32_t *ys, int cap) {
+    int ih = h - 2 * margin, iw = w - 2 * margin;
+    if (ih <= 0 || iw <= 0) return 0;
+    int cell = p->cell_px;
+    if (cell <= 0) {
+        int64_t c = isqrt64(((int64_t)ih * iw) / p->max_points);
+        cell = c < 1 ? 1 : (int)c;
+    }
+    int ny = (ih + cell - 1) / cell, nx = (iw + cell - 1) / cell;
+    size_t ncell = (size_t)ny * nx;
+    int32_t *bx = malloc(ncell * sizeof(int32_t)), *by = malloc(ncell * sizeof(int32_t));
+    int16_t *bm = malloc(ncell * sizeof(int16_t));
+    if (!bx || !by || !bm) { free(bx); free(by); free(bm); return -1; }
+    int n = 0;
+    int64_t hist[511];
+    memset(hist, 0, sizeof hist);
+    for (int cy = 0; cy < ny; ++cy) {
+        for (int cx = 0; cx < nx; ++cx) {
+            int best = -1, bxx = 0, byy = 0;
+            int y1 = clampi((cy + 1) * cell, 0, ih), x1 = clampi((cx + 1) * cell, 0, iw);
+            for (int yy = cy * cell; yy < y1; ++yy) {
+                const int16_t *gx = ex + (size_t)(yy + margin) * w + margin;
+                const int16_t *gy = ey + (size_t)(yy + margin) * w + margin;
+                for (int xx = cx * cell; xx < x1; ++xx) {
+                    int m = absi(gx[xx]) + absi(gy[xx]);
+                    if (m > best) { best = m; bxx = xx; byy = yy; }
+                }
+            }
+            if (best >= p->min_gradient) {
+                bx[n] = bxx + margin; by[n] = byy + margin; bm[n] = (int16_t)best;
+                hist[best]++;
+                ++n;
+            }
+        }
+    }
+    int k = p->max_points < cap ? p->max_points : cap, out = 0;
+    if (n <= k) {
+        memcpy(xs, bx, n * sizeof(int32_t)); memcpy(ys, by, n * sizeof(int32_t)); out = n;
+    } else {
+        /* t: the k-th largest strength; keep all above it and the earliest cells at it */
+        int64_t ge = 0; int t = 510;
+        for (; t >= 0; --t) { ge += hist[t]; if (ge >= k) break; }
+        int64_t ties = k - (ge - hist[t]);
+        for (int i = 0; i < n; ++i) {
+            if (bm[i] > t || (bm[i] == t && ties-- > 0)) { xs[out] = bx[i]; ys[out] = by[i]; ++out; }
+        }
+    }
+    free(bx); free(by); free(bm);
+    return out;
+}
+
+/* one term of reference.feature_costs: SSD of gradient features at displacement (cx, cy) */
+static int32_t patch_cost(const level_t *L, int cx, int cy, int pr,
+                          const int16_t *f0x, const int16_t *f0y) {
+    int w = L->w, h = L->h, side = 2 * pr + 1;
+    int32_t acc = 0;
+    if (cx - pr >= 0 && cx + pr < w && cy - pr >= 0 && cy + pr < h) {
+        for (int j = 0; j < side; ++j) {
+            const int16_t *gx = L->ex1 + (size_t)(cy - pr + j) * w + (cx - pr);
+            const int16_t *gy = L->ey1 + (size_t)(cy - pr + j) * w + (cx - pr);
+            const int16_t *ax = f0x + j * side, *ay = f0y + j * side;
+            for (int i = 0; i < side; ++i) {
+                int32_t dx = ax[i] - gx[i], dy = ay[i] - gy[i];
+                acc += dx * dx + dy * dy;
+            }
+        }
+    } else {
+        for (int j = 0; j < side; ++j) {
+            int yy = clampi(cy - pr + j, 0, h - 1);
+            for (int i = 0; i < side; ++i) {
+                size_t o = (size_t)yy * w + clampi(cx - pr + i, 0, w - 1);
+                int32_t dx = f0x[j * side + i] - L->ex1[o], dy = f0y[j * side + i] - L->ey1[o];
+                acc += dx * dx + dy * dy;
+            }
+        }
+    }
+    return acc;
+}
+
+/* reference.parabola_q8 */
+static int32_t parabola_q8(int64_t cm, int64_t c0, int64_t cp) {
+    int64_t den = cm - 2 * c0 + cp;
+    if (den <= 0) return 0;
+    int64_t off = div_round(128 * (cm - cp), den);
+    return (int32_t)(off < -128 ? -128 : (off > 128 ? 128 : off));
+}
+
+typedef struct { int64_t det, trace, resid; } refine_out_t;
+
+/* reference.refine */
+static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int r, int iters,
+                   refine_out_t *ro) {
+    int w = L->w, h = L->h, side = 2 * r + 1, wn = side * side;
+    int32_t t[WIN_MAX], gx[WIN_MAX], gy[WIN_MAX];
+    int64_t a11 = 0, a12 = 0, a22 = 0;
+    for (int j = 0; j < side; ++j) {
+        int yy = clampi(y - r + j, 0, h - 1);
+        for (int i = 0; i < side; ++i) {
+            size_t o = (size_t)yy * w + clampi(x - r + i, 0, w - 1);
+            int k = j * side + i;
+            t[k] = (int32_t)L->s0[o] << 4;
+            gx[k] = L->ex0[o]; gy[k] = L->ey0[o];
+            a11 += gx[k] * gx[k]; a12 += gx[k] * gy[k]; a22 += gy[k] * gy[k];
+        }
+    }
+    int64_t det = a11 * a22 - a12 * a12, resid = 0;
+    int n_eval = iters > 1 ? iters : 1;
+    for (int it = 0; it < n_eval; ++it) {
+        int32_t ix = floor_div256(*du), iy = floor_div256(*dv);
+        int32_t fx = *du - ix * 256, fy = *dv - iy * 256;
+        int32_t w00 = (256 - fx), w01 = fx;
+        int64_t bx = 0, by = 0;
+        resid = 0;
+        int x0 = x - r + ix, y0 = y - r + iy;
+        if (x0 >= 0 && x0 + side < w && y0 >= 0 && y0 + side < h) {
+            for (int j = 0; j < side; ++j) {
+                const uint8_t *ra = L->s1 + (size_t)(y0 + j) * w + x0, *rb = ra + w;
+                const int32_t *tk = t + j * side, *gxk = gx + j * side, *gyk = gy + j * side;
+                int32_t sbx = 0, sby = 0; int64_t sr = 0;
+                for (int i = 0; i < side; ++i) {
+                    int32_t top = ra[i] * w00 + ra[i + 1] * w01;
+                    int32_t bot = rb[i] * w00 + rb[i + 1] * w01;
+                    int32_t e = ((top * (256 - fy) + bot * fy + 2048) >> 12) - tk[i];
+                    sbx += gxk[i] * e; sby += gyk[i] * e; sr += e * e;
+                }
+                bx += sbx; by += sby; resid += sr;
+            }
+        } else {
+            for (int j = 0; j < side; ++j) {
+                int ya = clampi(y0 + j, 0, h - 1), yb = clampi(y0 + j + 1, 0, h - 1);
+                for (int i = 0; i < side; ++i) {
+                    int xa = clampi(x0 + i, 0, w - 1), xb = clampi(x0 + i + 1, 0, w - 1);
+                    const uint8_t *s1 = L->s1;
+                    int32_t top = s1[(size_t)ya * w + xa] * w00 + s1[(size_t)ya * w + xb] * w01;
+                    int32_t bot = s1[(size_t)yb * w + xa] * w00 + s1[(size_t)yb * w + xb] * w01;
+                    int k = j * side + i;
+                    int32_t e = ((top * (256 - fy) + bot * fy + 2048) >> 12) - t[k];
+                    bx += gx[k] * e; by += gy[k] * e; resid += (int64_t)e * e;
+                }
+            }
+        }
+        if (it < iters && det > 0) {
+            int64_t su = -div_round(32 * (a22 * bx - a12 * by), det);
+            int64_t sv = -div_round(32 * (a11 * by - a12 * bx), det);
+            *du += (int32_t)(su < -MAX_STEP_Q8 ? -MAX_STEP_Q8 : (su > MAX_STEP_Q8 ? MAX_STEP_Q8 : su));
+            *dv += (int32_t)(sv < -MAX_STEP_Q8 ? -MAX_STEP_Q8 : (sv > MAX_STEP_Q8 ? MAX_STEP_Q8 : sv));
+        }
+    }
+    (void)wn;
+    ro->det = det; ro->trace = a11 + a22; ro->resid = resid;
+}
+
+/* One level of reference.track for one point: candidates (eq. 4), best, parabola, refine. */
+static void track_level(const level_t *L, int x, int y, const params_t *p, int32_t *du,
+                        int32_t *dv, int *n_cand, int *n_eval, refine_out_t *ro) {
+    const int n = p->search_radius, ge = 2 * n + 3, pr = p->patch_radius, side = 2 * pr + 1;
+    const int w = L->w, h = L->h;
+    int32_t iu0 = floor_div256(*du + 128), iv0 = floor_div256(*dv + 128);
+    size_t o0 = (size_t)y * w + x;
+    int32_t fx = L->ex0[o0], fy = L->ey0[o0];
+    int32_t et = 2 * ((int32_t)L->s1[(size_t)clampi(y + iv0, 0, h - 1) * w + clampi(x + iu0, 0, w - 1)]
+                      - (int32_t)L->s0[o0]);
+    uint8_t mask[GE_MAX * GE_MAX];
+    memset(mask, 0, (size_t)ge * ge);
+    /* rows: c(u) = fx*u + base along u; columns: c(v) = fy*v + base along v */
+    for (int pass = 0; pass < 2; ++pass) {
+        int32_t slope = pass == 0 ? fx : fy, cross = pass == 0 ? fy : fx;
+        for (int l = -n; l <= n; ++l) {
+            int32_t base = cross * l + et;
+            int32_t cprev = slope * (-n - 1) + base;
+            for (int m = -n; m <= n + 1; ++m) {
+                int32_t cm = slope * m + base;
+                if ((cprev >= 0) != (cm >= 0)) {
+                    int pick = clampi(absi(cm) <= absi(cprev) ? m : m - 1, -n, n);
+                    if (pass == 0) mask[(l + n + 1) * ge + pick + n + 1] = 1;
+                    else mask[(pick + n + 1) * ge + l + n + 1] = 1;
+                    break;
+                }
+                cprev = cm;
+            }
+        }
+    }
+    int count = 0;
+    for (int v = 1; v <= 2 * n + 1; ++v)
+        for (int u = 1; u <= 2 * n + 1; ++u) count += mask[v * ge + u];
+    if (count == 0) {
+        int bestc = -1, bi = 0;
+        for (int v = -n; v <= n; ++v)
+            for (int u = -n; u <= n; ++u) {
+                int c = absi(fx * u + fy * v + et);
+                if (bestc < 0 || c < bestc) { bestc = c; bi = (v + n + 1) * ge + u + n + 1; }
+            }
+        mask[bi] = 1; count = 1;
+    }
+    int16_t f0x[PATCH_MAX], f0y[PATCH_MAX];
+    for (int j = 0; j < side; ++j) {
+        int yy = clampi(y - pr + j, 0, h - 1);
+        for (int i = 0; i < side; ++i) {
+            size_t o = (size_t)yy * w + clampi(x - pr + i, 0, w - 1);
+            f0x[j * side + i] = L->ex0[o]; f0y[j * side + i] = L->ey0[o];
+        }
+    }
+    int32_t cost[GE_MAX * GE_MAX];
+    int64_t bestcost = -1; int bu = 0, bv = 0;
+    for (int v = 1; v <= 2 * n + 1; ++v)
+        for (int u = 1; u <= 2 * n + 1; ++u) {
+            int k = v * ge + u;
+            if (!mask[k]) continue;
+            cost[k] = patch_cost(L, x + iu0 + u - n - 1, y + iv0 + v - n - 1, pr, f0x, f0y);
+            if (bestcost < 0 || cost[k] < bestcost) { bestcost = cost[k]; bu = u; bv = v; }
+        }
+    int extra = 0;
+    static const int nb[4][2] = {{-1, 0}, {1, 0}, {0, -1}, {0, 1}};
+    for (int q = 0; q < 4; ++q) {
+        int uu = bu + nb[q][0], vv = bv + nb[q][1], k = vv * ge + uu;
+        if (!mask[k]) {
+            cost[k] = patch_cost(L, x + iu0 + uu - n - 1, y + iv0 + vv - n - 1, pr, f0x, f0y);
+            ++extra;
+        }
+    }
+    int32_t c0 = cost[bv * ge + bu];
+    int32_t offu = parabola_q8(cost[bv * ge + bu - 1], c0, cost[bv * ge + bu + 1]);
+    int32_t offv = parabola_q8(cost[(bv - 1) * ge + bu], c0, cost[(bv + 1) * ge + bu]);
+    *n_cand = count; *n_eval = count + extra;
+    *du = (iu0 + bu - 1 - n) * 256 + offu;
+    *dv = (iv0 + bv - 1 - n) * 256 + offv;
+    refine(L, x, y, du, dv, p->refine_radius, p->refine_iters, ro);
+}
+
+/* reference.quality_of */
+static int32_t quality_of(const refine_out_t *ro, int r) {
+    int64_t win = (int64_t)(2 * r + 1) * (2 * r + 1);
+    int64_t strength = ro->det > 0 ? ro->det / (ro->trace + 1) : 0;
+    return (int32_t)(strength / (1 + ro->resid / (win * 256)));
+}
+
+typedef struct { int32_t *x, *y, *u, *v, *q, *cand, *eval; } outs_t;
+
+/* reference.compute; returns the number of points or -1 on allocation failure */
+static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
+                        const params_t *p, const int32_t *pts, int npts, int cap, outs_t *o) {
+    int nl = levels_used(h, w, p->levels);
+    level_t lv[MAX_LEVELS];
+    size_t total = 0;
+    for (int k = 0; k < nl; ++k) total += (size_t)(h >> k) * (w >> k);
+    /* per level: s0, s1 (u8) and ex0, ey0, ex1, ey1 (i16); plus one i32 scratch and a half */
+    uint8_t *u8buf = malloc(2 * total + (size_t)h * w);
+    int16_t *i16buf = malloc(4 * total * sizeof(int16_t));
+    int32_t *tmp = malloc((size_t)h * w * sizeof(int32_t));
+    if (!u8buf || !i16buf || !tmp) { free(u8buf); free(i16buf); free(tmp); return -1; }
+    uint8_t *half = u8buf + 2 * total;
+    size_t off = 0;
+    for (int k = 0; k < nl; ++k) {
+        int hk = h >> k, wk = w >> k;
+        size_t sz = (size_t)hk * wk;
+        level_t *L = &lv[k];
+        L->h = hk; L->w = wk;
+        L->s0 = u8buf + 2 * off; L->s1 = L->s0 + sz;
+        L->ex0 = i16buf + 4 * off; L->ey0 = L->ex0 + sz; L->ex1 = L->ey0 + sz; L->ey1 = L->ex1 + sz;
+        if (k == 0) {
+            smooth_u8(prev, hk, wk, L->s0, tmp);
+            smooth_u8(curr, hk, wk, L->s1, tmp);
+        } else {
+            half_u8(lv[k - 1].s0, lv[k - 1].w, half, hk, wk);
+            smooth_u8(half, hk, wk, L->s0, tmp);
+            half_u8(lv[k - 1].s1, lv[k - 1].w, half, hk, wk);
+            smooth_u8(half, hk, wk, L->s1, tmp);
+        }
+        gradients(L->s0, hk, wk, L->ex0, L->ey0);
+        gradients(L->s1, hk, wk, L->ex1, L->ey1);
+        off += sz;
+    }
+    int np;
+    if (pts) {
+        np = npts;
+        for (int i = 0; i < np; ++i) { o->x[i] = pts[2 * i]; o->y[i] = pts[2 * i + 1]; }
+    } else {
+        int margin = (p->patch_radius > p->refine_radius ? p->patch_radius : p->refine_radius) + 1;
+        np = select_points(lv[0].ex0, lv[0].ey0, h, w, p, margin, o->x, o->y, cap);
+        if (np < 0) { free(u8buf); free(i16buf); free(tmp); return -1; }
+    }
+    for (int i = 0; i < np; ++i) {
+        int32_t du = 0, dv = 0;
+        int nc = 0, ne = 0;
+        refine_out_t ro = {0, 0, 0};
+        for (int k = nl - 1; k >= 0; --k) {
+            const level_t *L = &lv[k];
+            int xk = o->x[i] >> k, yk = o->y[i] >> k;
+            if (xk > L->w - 1) xk = L->w - 1;
+            if (yk > L->h - 1) yk = L->h - 1;
+            track_level(L, xk, yk, p, &du, &dv, &nc, &ne, &ro);
+            if (k > 0) { du *= 2; dv *= 2; }
+        }
+        o->u[i] = du; o->v[i] = dv; o->q[i] = quality_of(&ro, p->refine_radius);
+        o->cand[i] = nc; o->eval[i] = ne;
+    }
+    free(u8buf); free(i16buf); free(tmp);
+    return np;
+}
+
+/* robotapp.flow.fullsearch.fullsearch_reference: eq. 2 over all (2R+1)^2 displacements */
+static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, int R, int pr,
+                      const int32_t *pts, int np, int32_t *ou, int32_t *ov) {
+    uint8_t *s = malloc(2 * (size_t)h * w);
+    int32_t *tmp = malloc((size_t)h * w * sizeof(int32_t));
+    int ge = 2 * R + 3, side = 2 * pr + 1;
+    int32_t *cost = malloc((size_t)ge * ge * sizeof(int32_t));
+    if (!s || !tmp || !cost) { free(s); free(tmp); free(cost); return -1; }
+    uint8_t *s0 = s, *s1 = s + (size_t)h * w;
+    smooth_u8(prev, h, w, s0, tmp);
+    smooth_u8(curr, h, w, s1, tmp);
+    int32_t patch[PATCH_MAX];
+    for (int i = 0; i < np; ++i) {
+        int x = pts[2 * i], y = pts[2 * i + 1];
+        for (int j = 0; j < side; ++j)
+            for (int q = 0; q < side; ++q)
+                patch[j * side + q] = s0[(size_t)clampi(y - pr + j, 0, h - 1) * w + clampi(x - pr + q, 0, w - 1)];
+        int inside = x - R - 1 - pr >= 0 && x + R + 1 + pr < w && y - R - 1 - pr >= 0 && y + R + 1 + pr < h;
+        for (int v = 0; v < ge; ++v)
+            for (int u = 0; u < ge; ++u) {
+                int cx = x + u - R - 1, cy = y + v - R - 1;
+                int32_t acc = 0;
+                for (int j = 0; j < side; ++j) {
+                    if (inside) {
+                        const uint8_t *row = s1 + (size_t)(cy - pr + j) * w + cx - pr;
+                        for (int q = 0; q < side; ++q) { int32_t d = patch[j * side + q] - row[q]; acc += d * d; }
+                    } else {
+                        int yy = clampi(cy - pr + j, 0, h - 1);
+                        for (int q = 0; q < side; ++q) {
+                            int32_t d = patch[j * side + q] - s1[(size_t)yy * w + clampi(cx - pr + q, 0, w - 1)];
+                            acc += d * d;
+                        }
+                    }
+                }
+                cost[v * ge + u] = acc;
+            }
+        int32_t best = -1; int bu = 1, bv = 1;
+        for (int v = 1; v <= 2 * R + 1; ++v)
+            for (int u = 1; u <= 2 * R + 1; ++u)
+                if (best < 0 || cost[v * ge + u] < best) { best = cost[v * ge + u]; bu = u; bv = v; }
+        ou[i] = (bu - 1 - R) * 256 + parabola_q8(cost[bv * ge + bu - 1], best, cost[bv * ge + bu + 1]);
+        ov[i] = (bv - 1 - R) * 256 + parabola_q8(cost[(bv - 1) * ge + bu], best, cost[(bv + 1) * ge + bu]);
+    }
+    free(s); free(tmp); free(cost);
+    return np;
+}
+
+static int check_len(Py_buffer *b, Py_ssize_t need, const char *name) {
+    if (b->len < need) {
+        PyErr_Format(PyExc_ValueError, "%s: buffer of %zd bytes, need %zd", name, b->len, need);
+        return 0;
+    }
+    return 1;
+}
+
+static PyObject *py_compute(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_buffer prev, curr, bx, by, bu, bv, bq, bc, be, bp = {0};
+    int h, w;
+    params_t p;
+    PyObject *pts_obj;
+    if (!PyArg_ParseTuple(args, "y*y*ii(iiiiiiii)Ow*w*w*w*w*w*w*", &prev, &curr, &h, &w,
+                          &p.search_radius, &p.patch_radius, &p.levels, &p.min_gradient,
+                          &p.max_points, &p.cell_px, &p.refine_radius, &p.refine_iters,
+                          &pts_obj, &bx, &by, &bu, &bv, &bq, &bc, &be))
+        return NULL;
+    PyObject *res = NULL;
+    Py_buffer *all[] = {&prev, &curr, &bx, &by, &bu, &bv, &bq, &bc, &be};
+    int have_pts = pts_obj != Py_None;
+    if (have_pts && PyObject_GetBuffer(pts_obj, &bp, PyBUF_SIMPLE) < 0) goto done;
+    {
+        int npts = have_pts ? (int)(bp.len / 8) : 0;
+        int cap = have_pts ? npts : p.max_points;
+        Py_ssize_t need = (Py_ssize_t)cap * 4;
+        if (p.search_radius < 1 || p.search_radius > MAX_SEARCH_RADIUS || p.patch_radius < 0 ||
+            p.patch_radius > MAX_PATCH_RADIUS || p.refine_radius < 1 ||
+            p.refine_radius > MAX_REFINE_RADIUS || p.levels < 1 || p.levels > MAX_LEVELS ||
+            p.max_points < 1 || h < 1 || w < 1 || p.refine_iters < 0) {
+            PyErr_SetString(PyExc_ValueError, "parameters out of range");
+            goto done;
+        }
+        if (!check_len(&prev, (Py_ssize_t)h * w, "prev") || !check_len(&curr, (Py_ssize_t)h * w, "curr") ||
+            !check_len(&bx, need, "x") || !check_len(&by, need, "y") || !check_len(&bu, need, "u") ||
+            !check_len(&bv, need, "v") || !check_len(&bq, need, "quality") ||
+            !check_len(&bc, need, "candidates") || !check_len(&be, need, "evaluations"))
+            goto done;
+        outs_t o = {bx.buf, by.buf, bu.buf, bv.buf, bq.buf, bc.buf, be.buf};
+        int n;
+        Py_BEGIN_ALLOW_THREADS
+        n = flow_compute(prev.buf, curr.buf, h, w, &p, have_pts ? bp.buf : NULL, npts, cap, &o);
+        Py_END_ALLOW_THREADS
+        if (n < 0) { PyErr_NoMemory(); goto done; }
+        res = PyLong_FromLong(n);
+    }
+done:
+    for (size_t i = 0; i < sizeof all / sizeof all[0]; ++i) PyBuffer_Release(all[i]);
+    if (have_pts && bp.obj) PyBuffer_Release(&bp);
+    return res;
+}
+
+static PyObject *py_fullsearch(PyObject *self, PyObject *args) {
+    (void)self;
+    Py_buffer prev, curr, bp, bu, bv;
+    int h, w, R, pr;
+    if (!PyArg_ParseTuple(args, "y*y*iiiiy*w*w*", &prev, &curr, &h, &w, &R, &pr, &bp, &bu, &bv))
+        return NULL;
+    PyObject *res = NULL;
+    int np = (int)(bp.len / 8);
+    if (R < 0 || R > 64 || pr < 0 || pr > MAX_PATCH_RADIUS || h < 1 || w < 1) {
+        PyErr_SetString(PyExc_ValueError, "parameters out of range");
+    } else if (check_len(&prev, (Py_ssize_t)h * w, "prev") && check_len(&curr, (Py_ssize_t)h * w, "curr") &&
+               check_len(&bu, (Py_ssize_t)np * 4, "u") && check_len(&bv, (Py_ssize_t)np * 4, "v")) {
+        int n;
+        Py_BEGIN_ALLOW_THREADS
+        n = fullsearch(prev.buf, curr.buf, h, w, R, pr, bp.buf, np, bu.buf, bv.buf);
+        Py_END_ALLOW_THREADS
+        if (n < 0) PyErr_NoMemory(); else res = PyLong_FromLong(n);
+    }
+    PyBuffer_Release(&prev); PyBuffer_Release(&curr); PyBuffer_Release(&bp);
+    PyBuffer_Release(&bu); PyBuffer_Release(&bv);
+    return res;
+}
+
+static PyMethodDef methods[] = {
+    {"compute", py_compute, METH_VARARGS,
+     "compute(prev, curr, h, w, params, points|None, x, y, u, v, q, cand, eval) -> n"},
+    {"fullsearch", py_fullsearch, METH_VARARGS,
+     "fullsearch(prev, curr, h, w, radius, patch_radius, points, u, v) -> n"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_flowcore",
+                                    "C kernel of robotapp.flow (bit-identical to reference.py)",
+                                    -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__flowcore(void) { return PyModule_Create(&moddef); }
