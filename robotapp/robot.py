@@ -16,7 +16,7 @@ from hal.errors import DeviceError
 from hal.interfaces import PRIORITY_INFO, PRIORITY_NAVIGATION, PRIORITY_SAFETY, Hal
 from robotapp.config import BoardConfig
 from robotapp.interaction.core import Interaction
-from robotapp.safety import Assessment, Supervisor, Verdict
+from robotapp.safety import Assessment, MotionState, Supervisor, Verdict
 from robotapp.snapshot import Snapshot
 
 log = logging.getLogger("robotapp.robot")
@@ -52,12 +52,15 @@ class GuideRobot:
         self.now_ns = hal.clock.now_ns()
         self.start_ns = self.now_ns
         self.events: collections.deque = collections.deque(maxlen=EVENTS_MAXLEN)
-        self.supervisor = Supervisor(config.safety, self.now_ns)
+        drive = config.settings("drive")
+        self.supervisor = Supervisor(config.safety, self.now_ns, wheel_limit_rps=drive.max_wheel_rps,
+                                     track_width_m=drive.track_width_m, wheel_radius_m=drive.wheel_radius_m)
         self.interaction = Interaction(hal, config, self.emit)
         self.mode = Mode.IDLE
         self.wants_guiding = config.guide.autostart
         self.stop_reason = "not started"
         self.command = ZERO
+        self.wheel_cmd_rps = (0.0, 0.0)
         self.assessment: Assessment | None = None
         self._frame_seq: int | None = None
         self._ground_seq: int | None = None
@@ -76,7 +79,7 @@ class GuideRobot:
         self.now_ns = now_ns
         snap = self.sense(now_ns)
         self.last_snapshot = snap          # what this tick sensed (the recorder reads it)
-        self.assessment = self.supervisor.assess(snap)
+        self.assessment = self.supervisor.assess(snap, self.motion_state())
         self.handle_commands(self.interaction.hear(snap.utterances, now_ns))
         self.guard(self.assessment)
         command = self.decide(snap, self.assessment)
@@ -88,6 +91,11 @@ class GuideRobot:
         self.interaction.say("ready. say go to start", PRIORITY_INFO, self.now_ns, key="ready")
         self.interaction.vibrate("start", self.now_ns)
         self.emit("ready")
+
+    def motion_state(self) -> MotionState:
+        """What the robot commanded and estimates, for the supervisor's plausibility checks."""
+        ground = getattr(getattr(self, "last_percept", None), "ground_speed_mps", None)
+        return MotionState(wheel_cmd_rps=self.wheel_cmd_rps, ground_speed_mps=ground)
 
     # ------------------------------------------------------------------ sense
     def _read(self, snap: Snapshot, role: str, fn):
@@ -196,8 +204,10 @@ class GuideRobot:
         try:
             if command.is_zero:
                 self.hal.drive.stop()
+                self.wheel_cmd_rps = (0.0, 0.0)
             else:
-                self.hal.drive.set_velocity(command.v_mps, command.omega_rps)
+                self.wheel_cmd_rps = self.config.settings("drive").wheel_velocities(command.v_mps, command.omega_rps)
+                self.hal.drive.set_wheel_velocities(*self.wheel_cmd_rps)
         except DeviceError as exc:
             log.error("drive command failed: %s", exc)
             self.emit("device-error", role="drive", error=str(exc))

@@ -1,15 +1,23 @@
 """The supervisor: the one authority that may veto motion.
 
-Each tick it looks at the age of every sample and every device error, the grip and the
-battery, and gives a verdict: GO, SLOW, STOP or FAULT, with the reasons. A STOP is latched
-until its cause is gone; a FAULT (and an emergency stop by voice) until the cause is gone
-AND the user says go. Guidance may only move within the verdict's speed cap.
+Each tick it looks at the age of every sample, every device error, the plausibility of the
+data (a frozen or garbage camera, an encoder jump, a gyro stuck or disagreeing with the
+wheels, a tilt, a bump, a stalled wheel, wheel slip against the ground speed), the grip,
+the battery and the loop's overruns, and gives a verdict: GO, SLOW, STOP or FAULT, with the
+causes. Guidance may only move within the verdict's speed cap.
+
+Latching: a STOP lasts while its cause is present (a released grip, an empty battery). A
+FAULT, and the user's own "stop", are latched: they hold the robot after the cause is gone,
+until the user says "go" (a blind user must know the robot is whole again before it pulls).
 """
 from __future__ import annotations
 
 import enum
 import logging
+import math
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from hal.schema import setting
 from robotapp.snapshot import Snapshot
@@ -19,7 +27,7 @@ log = logging.getLogger("robotapp.safety")
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    camera_stale_ms: float = setting(200.0, gt=0, doc="a frame older than this stops the robot")
+    camera_stale_ms: float = setting(200.0, gt=0, doc="a frame older than this is a fault")
     encoder_stale_ms: float = setting(100.0, gt=0)
     gyro_stale_ms: float = setting(100.0, gt=0)
     startup_grace_ms: float = setting(1500.0, ge=0, doc="time devices get to deliver a first sample")
@@ -28,6 +36,20 @@ class SafetyConfig:
     battery_critical_fraction: float = setting(0.07, ge=0, le=1)
     slow_speed_mps: float = setting(0.4, gt=0, doc="speed cap of a SLOW verdict")
     overrun_streak: int = setting(5, ge=1, doc="this many overrunning ticks in a row is a fault")
+    frozen_frames: int = setting(6, ge=2, doc="identical frames in a row while moving: the camera is frozen")
+    garbage_min_std: float = setting(1.5, ge=0, doc="a frame flatter than this (grey levels) is garbage")
+    encoder_jump_factor: float = setting(3.0, gt=1, doc="an encoder step this many times the wheel limit is a glitch")
+    gyro_stuck_samples: int = setting(30, ge=3, doc="bit-identical gyro rates this many times while turning")
+    gyro_disagree_rps: float = setting(0.8, gt=0, doc="gyro vs wheel yaw rate difference that is a fault")
+    gyro_disagree_ms: float = setting(400.0, gt=0)
+    tilt_limit_deg: float = setting(25.0, gt=0, lt=90, doc="the body tilted more than this: fall or kerb")
+    bump_mps2: float = setting(12.0, gt=0, doc="horizontal acceleration spike that is a collision")
+    stall_ms: float = setting(400.0, gt=0, doc="a wheel commanded but not turning this long is a stall")
+    stall_min_command_rps: float = setting(2.0, gt=0)
+    slip_ratio: float = setting(0.15, gt=0, lt=1, doc="|wheel - ground| / wheel speed that is slip")
+    slip_min_speed_mps: float = setting(0.15, gt=0)
+    slip_ms: float = setting(300.0, gt=0)
+    gps_stale_ms: float = setting(3000.0, gt=0, doc="no fix this long: position unknown (degrades only)")
 
     def __post_init__(self):
         if self.battery_critical_fraction > self.battery_warn_fraction:
@@ -35,7 +57,7 @@ class SafetyConfig:
 
 
 class Verdict(enum.IntEnum):
-    GO = 0
+    GO = 0       # GO causes are notices: said, never limiting
     SLOW = 1
     STOP = 2
     FAULT = 3
@@ -55,94 +77,235 @@ class Assessment:
     verdict: Verdict
     speed_cap_mps: float | None            # None: no cap beyond guidance's own limits
     causes: list[Cause] = field(default_factory=list)
-    needs_go: bool = False                 # a latched fault waits for the user's "go"
+    needs_go: bool = False                 # a latched fault or stop waits for the user's "go"
 
     @property
     def may_move(self) -> bool:
         return self.verdict <= Verdict.SLOW and not self.needs_go
 
 
-# Which stale or failed role is a FAULT (cannot see, cannot measure motion) and its words.
+@dataclass(frozen=True)
+class MotionState:
+    """What the robot itself commanded and estimated, for the plausibility checks."""
+    wheel_cmd_rps: tuple[float, float] = (0.0, 0.0)
+    ground_speed_mps: float | None = None     # from the ground-speed estimator, when there is one
+
+
 _ROLE_TEXT = {
     "camera": "camera", "ground_camera": "ground camera", "drive": "wheels", "gyro": "gyro",
     "cane": "handle sensor", "haptic": "vibration motor", "speech_in": "microphone",
     "speech_out": "speaker", "gps": "GPS", "battery": "battery monitor",
 }
-# Roles whose loss does not stop the robot: it can still guide safely without them.
-_DEGRADE_ONLY = {"gps", "battery", "speech_in", "speech_out", "haptic", "ground_camera"}
+# Roles the robot can guide safely without: their loss only degrades.
+_SLOW_ON_ERROR = {"speech_out", "haptic", "ground_camera"}   # one channel to the user left: slow
+_NOTICE_ON_ERROR = {"gps", "battery", "speech_in"}            # guiding is unaffected
 
 
 class Supervisor:
-    def __init__(self, config: SafetyConfig, start_ns: int):
+    def __init__(self, config: SafetyConfig, start_ns: int, *, wheel_limit_rps: float = 40.0,
+                 track_width_m: float = 0.3, wheel_radius_m: float = 0.05):
         self.config = config
         self.start_ns = start_ns
-        self._grip_lost_since: int | None = None
-        self._latched: dict[str, Cause] = {}        # faults waiting for "go"
+        self.wheel_limit_rps = wheel_limit_rps
+        self.track_width_m = track_width_m
+        self.wheel_radius_m = wheel_radius_m
+        self._latched: dict[str, Cause] = {}
         self._overrun_streak = 0
+        self._grip_lost_since: int | None = None
+        self._frame_sig: bytes | None = None
+        self._frame_seq: int | None = None
+        self._same_frames = 0
+        self._enc_prev = None
+        self._enc_glitch = False
+        self._gyro_prev: tuple | None = None
+        self._gyro_seq: int | None = None
+        self._gyro_same = 0
+        self._gyro_disagree_since: int | None = None
+        self._stall_since: int | None = None
+        self._slip_since: int | None = None
         self.last = Assessment(Verdict.STOP, 0.0, [Cause("starting", "starting", Verdict.STOP)])
 
+    # ---------------------------------------------------------------- inputs from the robot
     def note_overrun(self, overran: bool) -> None:
         self._overrun_streak = self._overrun_streak + 1 if overran else 0
 
     def user_said_go(self) -> list[str]:
-        """Clear latched faults whose cause is gone; return the codes still active."""
-        cleared = list(self._latched)
+        """Release the latched causes; a cause still present is latched again on the next tick."""
+        cleared = sorted(self._latched)
         self._latched.clear()
         return cleared
 
     def emergency_stop(self) -> None:
         self._latched["user-stop"] = Cause("user-stop", "you said stop", Verdict.STOP)
 
+    # ---------------------------------------------------------------- checks
+    def _in_grace(self, now_ns: int) -> bool:
+        return (now_ns - self.start_ns) / 1e6 < self.config.startup_grace_ms
+
     def _stale(self, snap: Snapshot, role: str, sample, limit_ms: float) -> Cause | None:
-        age_ms = None if sample is None else (snap.now_ns - sample.t_ns) / 1e6
-        in_grace = (snap.now_ns - self.start_ns) / 1e6 < self.config.startup_grace_ms
-        if sample is None and in_grace:
-            return Cause(f"{role}-waiting", f"waiting for the {_ROLE_TEXT[role]}", Verdict.STOP)
-        if age_ms is None or age_ms > limit_ms:
+        if sample is None:
+            if self._in_grace(snap.now_ns):
+                return Cause(f"{role}-waiting", f"waiting for the {_ROLE_TEXT[role]}", Verdict.STOP)
+            return Cause(f"{role}-stale", f"the {_ROLE_TEXT[role]} is not sending", Verdict.FAULT)
+        if (snap.now_ns - sample.t_ns) / 1e6 > limit_ms:
             return Cause(f"{role}-stale", f"the {_ROLE_TEXT[role]} stopped sending", Verdict.FAULT)
         return None
 
-    def assess(self, snap: Snapshot) -> Assessment:
+    def _wheels_turning(self, snap: Snapshot) -> bool:
+        e = snap.encoders
+        return e is not None and max(abs(e.left_rps), abs(e.right_rps)) > 0.5
+
+    def _check_frame(self, snap: Snapshot) -> Cause | None:
+        f = snap.frame
+        if f is None or not snap.new_frame:
+            return None
+        g = f.gray
+        if g.dtype != np.uint8 or g.ndim != 2 or g.size == 0:
+            return Cause("camera-garbage", "the camera image is broken", Verdict.FAULT)
+        sub = g[:: max(1, g.shape[0] // 24), :: max(1, g.shape[1] // 32)]
+        if float(sub.std()) < self.config.garbage_min_std:
+            return Cause("camera-garbage", "the camera image is blank", Verdict.FAULT)
+        sig = sub.tobytes()
+        # A real sensor never repeats an image bit for bit while the robot moves.
+        if sig == self._frame_sig and self._wheels_turning(snap):
+            self._same_frames += 1
+        else:
+            self._same_frames = 0
+        self._frame_sig = sig
+        if self._same_frames + 1 >= self.config.frozen_frames:
+            return Cause("camera-frozen", "the camera image froze", Verdict.FAULT)
+        return None
+
+    def _check_encoders(self, snap: Snapshot) -> Cause | None:
+        e = snap.encoders
+        if e is None:
+            return None
+        prev, self._enc_prev = self._enc_prev, e
+        if prev is not None and e.seq != prev.seq:
+            dt = max((e.t_ns - prev.t_ns) / 1e9, 1e-3)
+            limit = self.wheel_limit_rps * self.config.encoder_jump_factor * dt + 0.05
+            bad = any(not math.isfinite(v) for v in (e.left_rad, e.right_rad, e.left_rps, e.right_rps))
+            if bad or abs(e.left_rad - prev.left_rad) > limit or abs(e.right_rad - prev.right_rad) > limit:
+                self._enc_glitch = True
+                return Cause("encoder-glitch", "the wheel sensors jumped", Verdict.FAULT)
+        return None
+
+    def _check_gyro(self, snap: Snapshot) -> Cause | None:
+        g, e, c = snap.gyro, snap.encoders, self.config
+        if g is None:
+            return None
+        if not math.isfinite(g.yaw_rate_rps):
+            return Cause("gyro-bad", "the gyro sends bad data", Verdict.FAULT)
+        if g.seq != self._gyro_seq:
+            key = (g.yaw_rate_rps, g.rates_rps)
+            wheel_yaw = self._wheel_yaw_rate(snap)
+            turning = wheel_yaw is not None and abs(wheel_yaw) > 0.3
+            self._gyro_same = self._gyro_same + 1 if (key == self._gyro_prev and turning) else 0
+            self._gyro_prev, self._gyro_seq = key, g.seq
+        if self._gyro_same >= c.gyro_stuck_samples:
+            return Cause("gyro-stuck", "the gyro is stuck", Verdict.FAULT)
+        wheel_yaw = self._wheel_yaw_rate(snap)
+        if wheel_yaw is not None and e is not None and abs(g.yaw_rate_rps - wheel_yaw) > c.gyro_disagree_rps:
+            self._gyro_disagree_since = self._gyro_disagree_since or snap.now_ns
+            if (snap.now_ns - self._gyro_disagree_since) / 1e6 >= c.gyro_disagree_ms:
+                return Cause("gyro-disagrees", "the gyro disagrees with the wheels", Verdict.FAULT)
+        else:
+            self._gyro_disagree_since = None
+        return None
+
+    def _wheel_yaw_rate(self, snap: Snapshot) -> float | None:
+        e = snap.encoders
+        if e is None:
+            return None
+        return self.wheel_radius_m * (e.right_rps - e.left_rps) / self.track_width_m
+
+    def _check_body(self, snap: Snapshot, motion: MotionState) -> list[Cause]:
+        c = self.config
+        out = []
+        g = snap.gyro
+        if g is not None and g.accel_mps2 is not None:
+            ax, ay, az = g.accel_mps2
+            norm = math.sqrt(ax * ax + ay * ay + az * az)
+            if norm > 3.0:   # a free fall or a dead sensor reads ~0: not a tilt reading
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, az / norm))))
+                if tilt > c.tilt_limit_deg:
+                    out.append(Cause("tilt", "the robot is tilted", Verdict.FAULT))
+            if math.hypot(ax, ay) > c.bump_mps2:
+                out.append(Cause("bump", "the robot hit something", Verdict.FAULT))
+        e = snap.encoders
+        if e is not None:
+            cmd_l, cmd_r = motion.wheel_cmd_rps
+            stalled = any(abs(cmd) >= c.stall_min_command_rps and abs(meas) < 0.1 * abs(cmd)
+                          for cmd, meas in ((cmd_l, e.left_rps), (cmd_r, e.right_rps)))
+            if stalled:
+                self._stall_since = self._stall_since or snap.now_ns
+                if (snap.now_ns - self._stall_since) / 1e6 >= c.stall_ms:
+                    out.append(Cause("wheel-stall", "a wheel is blocked", Verdict.FAULT))
+            else:
+                self._stall_since = None
+            v_wheels = self.wheel_radius_m * (e.left_rps + e.right_rps) / 2
+            if motion.ground_speed_mps is not None and abs(v_wheels) >= c.slip_min_speed_mps:
+                if abs(v_wheels - motion.ground_speed_mps) / abs(v_wheels) > c.slip_ratio:
+                    self._slip_since = self._slip_since or snap.now_ns
+                    if (snap.now_ns - self._slip_since) / 1e6 >= c.slip_ms:
+                        out.append(Cause("slip", "the wheels are slipping", Verdict.SLOW))
+                else:
+                    self._slip_since = None
+            else:
+                self._slip_since = None
+        return out
+
+    def _check_grip(self, snap: Snapshot) -> Cause | None:
+        cane = snap.cane
+        if "cane" in snap.errors:
+            return None
+        if cane is not None and cane.grip:
+            self._grip_lost_since = None
+            return None
+        if self._grip_lost_since is None:
+            self._grip_lost_since = snap.now_ns
+        if cane is None or (snap.now_ns - self._grip_lost_since) / 1e6 >= self.config.grip_release_ms:
+            return Cause("grip-released", "handle released", Verdict.STOP)
+        return None
+
+    # ---------------------------------------------------------------- the verdict
+    def assess(self, snap: Snapshot, motion: MotionState = MotionState()) -> Assessment:
         c = self.config
         causes: list[Cause] = []
         for role, err in snap.errors.items():
-            verdict = Verdict.SLOW if role in _DEGRADE_ONLY else Verdict.FAULT
+            verdict = (Verdict.GO if role in _NOTICE_ON_ERROR else
+                       Verdict.SLOW if role in _SLOW_ON_ERROR else Verdict.FAULT)
             causes.append(Cause(f"{role}-error", f"{_ROLE_TEXT.get(role, role)} fault", verdict))
         for role, sample, limit in (("camera", snap.frame, c.camera_stale_ms),
                                     ("drive", snap.encoders, c.encoder_stale_ms),
                                     ("gyro", snap.gyro, c.gyro_stale_ms)):
-            if role in snap.errors:
-                continue
-            cause = self._stale(snap, role, sample, limit)
+            if role not in snap.errors:
+                cause = self._stale(snap, role, sample, limit)
+                if cause:
+                    causes.append(cause)
+        for check in (self._check_frame, self._check_encoders, self._check_gyro, self._check_grip):
+            cause = check(snap)
             if cause:
                 causes.append(cause)
-        if "cane" not in snap.errors:
-            cane = snap.cane
-            if cane is None or not cane.grip:
-                if self._grip_lost_since is None:
-                    self._grip_lost_since = snap.now_ns
-                if (snap.now_ns - self._grip_lost_since) / 1e6 >= c.grip_release_ms or cane is None:
-                    causes.append(Cause("grip-released", "handle released", Verdict.STOP))
-            else:
-                self._grip_lost_since = None
+        causes.extend(self._check_body(snap, motion))
         if snap.battery is not None:
             if snap.battery.fraction <= c.battery_critical_fraction:
-                causes.append(Cause("battery-critical", "battery empty", Verdict.STOP))
+                causes.append(Cause("battery-critical", "battery empty, stopping", Verdict.STOP))
             elif snap.battery.fraction <= c.battery_warn_fraction:
-                causes.append(Cause("battery-low", "battery low", Verdict.SLOW))
+                causes.append(Cause("battery-low", f"battery low, {round(snap.battery.fraction * 100)} percent",
+                                    Verdict.GO))
+        if snap.gps is not None and (snap.now_ns - snap.gps.t_ns) / 1e6 > c.gps_stale_ms:
+            causes.append(Cause("gps-lost", "no GPS position", Verdict.GO))
         if self._overrun_streak >= c.overrun_streak:
-            causes.append(Cause("loop-overrun", "computer too slow", Verdict.FAULT))
+            causes.append(Cause("loop-overrun", "the computer is too slow", Verdict.FAULT))
+
         for cause in causes:
             if cause.verdict == Verdict.FAULT:
                 self._latched.setdefault(cause.code, cause)
-        active_codes = {cause.code for cause in causes}
-        latched = [cause for code, cause in self._latched.items() if code not in active_codes]
-        verdict = max([cause.verdict for cause in causes], default=Verdict.GO)
+        active = {cause.code for cause in causes}
+        held = [cause for code, cause in self._latched.items() if code not in active]
+        verdict = max([cause.verdict for cause in causes + held], default=Verdict.GO)
         needs_go = bool(self._latched)
-        cap = None
-        if verdict >= Verdict.STOP or needs_go:
-            cap = 0.0
-        elif verdict == Verdict.SLOW:
-            cap = c.slow_speed_mps
-        self.last = Assessment(verdict, cap, causes + latched, needs_go)
+        cap = 0.0 if (verdict >= Verdict.STOP or needs_go) else (c.slow_speed_mps if verdict == Verdict.SLOW else None)
+        self.last = Assessment(verdict, cap, causes + held, needs_go)
         return self.last
