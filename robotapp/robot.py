@@ -15,7 +15,9 @@ from dataclasses import dataclass
 from hal.errors import DeviceError
 from hal.interfaces import PRIORITY_INFO, PRIORITY_NAVIGATION, PRIORITY_SAFETY, Hal
 from robotapp.config import BoardConfig
+from robotapp.guidance.core import Guidance
 from robotapp.interaction.core import Interaction
+from robotapp.perception.pipeline import Perception
 from robotapp.safety import Assessment, MotionState, Supervisor, Verdict
 from robotapp.snapshot import Snapshot
 
@@ -67,6 +69,11 @@ class GuideRobot:
         self._last_causes: tuple[str, ...] = ()
         self.last_snapshot: Snapshot | None = None
         self.ticks = 0
+        # perception and guidance (issue 5); last_percept is what the sim scores and draws
+        cam = config.settings("camera")
+        self.perception = Perception.from_config(config)
+        self.guidance = Guidance(config.guide, config.settings("drive"), (cam.width, cam.height), self.interaction)
+        self.last_percept = None
 
     # ------------------------------------------------------------------ events
     def emit(self, kind: str, **fields) -> None:
@@ -190,10 +197,15 @@ class GuideRobot:
             self.mode = Mode.STOPPED
         else:
             self.mode = Mode.GUIDING
+        self.perception.update_motion(snap)
+        if snap.new_frame and snap.frame is not None:
+            self.last_percept = self.perception.process(snap.frame)
         if self.mode != Mode.GUIDING:
+            self.guidance.hold()
             return ZERO
-        # Perception and guidance are not built yet: guiding holds still.
-        return MotionCommand(0.0, 0.0, "no guidance yet")
+        d = self.guidance.step(self.now_ns, self.last_percept, self.perception.pose_now(self.now_ns),
+                               snap.cane, self.perception.ego.speed_mps)
+        return MotionCommand(d.v_mps, d.omega_rps, d.reason)
 
     def act(self, command: MotionCommand) -> None:
         cap = self.assessment.speed_cap_mps if self.assessment else 0.0

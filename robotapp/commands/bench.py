@@ -7,6 +7,7 @@ import importlib
 # what -> module with main(argv) -> int
 BENCHES = {
     "flow": "robotapp.flow.bench",
+    "tick": "robotapp.perception.bench_tick",
 }
 
 

@@ -1,0 +1,233 @@
+"""Guidance: from the percept, the pose and the cane to (v, omega), and what to tell the user.
+
+Modes: `free` (free roving, seed 000) and `corridor` (flow balancing, seed 002); a commanded
+turn (voice) sets a goal heading; a turn around is done on the spot. The supervisor keeps
+its authority: GuideRobot.act() caps what this returns."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.interfaces import PRIORITY_NAVIGATION, PRIORITY_SAFETY
+from robotapp.guidance.corridor import balance, grid_ttt
+from robotapp.guidance.free import FreeRoving
+from robotapp.guidance.kinematics import DriveLimiter
+from robotapp.guidance.pace import Pace
+from robotapp.perception.egomotion import wrap_angle
+
+
+@dataclass
+class Decision:
+    v_mps: float
+    omega_rps: float
+    reason: str
+
+
+class Guidance:
+    def __init__(self, gc, drive, image_size: tuple[int, int], interaction=None):
+        self.gc = gc
+        self.image_size = image_size
+        self.drive = drive
+        self.interaction = interaction
+        half = drive.footprint_width_m / 2 + gc.clearance_margin_m
+        self.free = FreeRoving(gc, half, drive.footprint_length_m / 2)
+        self.pace = Pace(gc)
+        self.limiter = DriveLimiter(gc, drive)
+        self.mode = gc.mode
+        self.goal_heading_rad: float | None = None     # odometry frame
+        self.target_heading_rad: float | None = None
+        self._spin = False                             # turning on the spot to the goal
+        self._last_ns: int | None = None
+        self._blocked_since: int | None = None
+        self._blocked_turned = False
+        self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
+        self._warned: dict[str, bool] = {}
+        self._ttt = np.array([np.nan, np.nan, np.nan])
+        self.last_reason = ""
+
+    # ------------------------------------------------------------ commands (voice hooks)
+    def set_mode(self, mode: str, now_ns: int = 0) -> None:
+        if mode not in ("free", "corridor"):
+            raise ValueError(f"unknown guidance mode {mode!r}")
+        self.mode = mode
+        self.free.reset()
+        self._say(f"{mode} mode", PRIORITY_NAVIGATION, now_ns, "mode")
+
+    def adjust_pace(self, steps: int, now_ns: int = 0) -> float:
+        return self.pace.adjust(steps)
+
+    def turn(self, direction: str, heading_rad: float, now_ns: int = 0) -> None:
+        """'left' / 'right' (90 degrees) or 'around' (180, on the spot)."""
+        delta = {"left": math.pi / 2, "right": -math.pi / 2, "around": math.pi}[direction]
+        base = self.goal_heading_rad if self.goal_heading_rad is not None else heading_rad
+        self.goal_heading_rad = wrap_angle(base + delta)
+        self._spin = direction == "around"
+        self.free.reset()
+        self._say(f"turning {direction}", PRIORITY_NAVIGATION, now_ns, "turn")
+        self._vibrate("turn", now_ns)
+
+    def hold(self) -> None:
+        """Not guiding: the drive is stopped by the robot; start again from rest."""
+        self.limiter.reset()
+        self._last_ns = None
+        self._pending = None
+        self._blocked_since = None
+
+    # ------------------------------------------------------------ helpers
+    def _say(self, text, priority, now_ns, key):
+        if self.interaction is not None:
+            self.interaction.say(text, priority, now_ns, key=key)
+
+    def _vibrate(self, name, now_ns):
+        if self.interaction is not None:
+            self.interaction.vibrate(name, now_ns)
+
+    def _warn_obstacles(self, percept, now_ns: int) -> None:
+        """'obstacle on your left' when the obstacle map's nearest level first rises in a sector."""
+        gc = self.gc
+        ang, prox = percept.om_angle_rad, percept.om_prox
+        third = (ang.max() - ang.min()) / 6 if ang.size else 0
+        for name, sel in (("left", ang > third), ("right", ang < -third), ("ahead", np.abs(ang) <= third)):
+            level = float(prox[sel].max()) if sel.any() else 0.0
+            hot = level >= gc.obstacle_warn_prox and level > percept.pc.om_unknown
+            if hot and not self._warned.get(name):
+                text = "obstacle ahead" if name == "ahead" else f"obstacle on your {name}"
+                self._say(text, PRIORITY_NAVIGATION, now_ns, f"obstacle-{name}")
+            self._warned[name] = hot
+
+    # ------------------------------------------------------------ the decision
+    def step(self, now_ns: int, percept, pose: tuple[float, float, float], cane, v_meas_mps: float) -> Decision:
+        gc = self.gc
+        dt = 1 / 30 if self._last_ns is None else max(1e-3, (now_ns - self._last_ns) / 1e9)
+        self._last_ns = now_ns
+        heading = pose[2]
+        if self.goal_heading_rad is None:
+            self.goal_heading_rad = heading
+        if self.target_heading_rad is None:
+            self.target_heading_rad = heading
+        pace = self.pace.update(cane, dt, moving_at_pace=v_meas_mps >= 0.9 * self.pace.pace_mps)
+        if pace <= 0.0:
+            return self._out(0.0, 0.0, dt, "no grip")
+        if percept is None:
+            return self._out(0.0, 0.0, dt, "waiting for vision")
+        goal_rel = wrap_angle(self.goal_heading_rad - heading)
+        if self._spin:
+            if abs(goal_rel) < math.radians(12):
+                self._spin = False
+                self.target_heading_rad = self.goal_heading_rad
+            else:
+                return self._out(0.0, math.copysign(gc.turn_rate_rps, goal_rel), dt, "turning on the spot")
+        if self.mode == "free":
+            self._warn_obstacles(percept, now_ns)
+        prev_rel = wrap_angle(self.target_heading_rad - heading)
+        omega_extra = 0.0
+        reason = "free"
+        choice = None
+        if self.mode == "corridor":
+            sig = self._corridor(percept)
+            clear_ahead = self.free.clearance(percept.memory_points, 0.0)
+            if sig is not None and not sig.wall_ahead and clear_ahead >= self.free.safe_clearance_m() + 0.5:
+                self.target_heading_rad = heading
+                omega_extra = -gc.balance_gain * sig.control
+                rel, clear, reason = 0.0, clear_ahead, "corridor"
+                self.free.reset()
+            else:
+                choice = self.free.choose(percept, goal_rel, prev_rel, v_meas_mps)
+                reason = "corridor: wall ahead"
+        else:
+            choice = self.free.choose(percept, goal_rel, prev_rel, v_meas_mps)
+        if choice is not None:
+            if not choice.safe:
+                return self._blocked(now_ns, dt, percept, heading)
+            rel, clear = choice.heading_rel_rad, choice.clearance_m
+            new_target = wrap_angle(heading + rel)
+            rel = self._announce(now_ns, new_target, heading, prev_rel, percept)
+        self._blocked_since = None
+        self._blocked_turned = False
+        err = rel
+        omega = gc.heading_gain_per_s * err + omega_extra
+        room = max(0.0, clear - gc.stop_distance_m)
+        v = min(pace, room / gc.slow_ttc_s, math.sqrt(2 * gc.max_decel_mps2 * room))
+        v *= max(0.3, math.cos(min(abs(err), math.pi / 2)))      # slow while turning hard
+        if v < gc.min_speed_mps:
+            v = gc.min_speed_mps if room > 0.1 else 0.0
+        return self._out(v, omega, dt, reason)
+
+    def _announce(self, now_ns: int, new_target: float, heading: float, prev_rel: float, percept) -> float:
+        """Turns are announced before they happen: a big new turn is said and vibrated, and
+        the robot keeps its heading for announce_lead_s if that way is still clear."""
+        gc = self.gc
+        turn = wrap_angle(new_target - self.target_heading_rad)
+        if self._pending is not None:
+            target, t0 = self._pending
+            if (now_ns - t0) / 1e9 >= gc.announce_lead_s or abs(wrap_angle(new_target - target)) > math.radians(gc.announce_min_deg):
+                self._pending = None
+                self.target_heading_rad = new_target
+                return wrap_angle(new_target - heading)
+            return prev_rel
+        if abs(turn) >= math.radians(gc.announce_min_deg):
+            side = "left" if turn > 0 else "right"
+            self._say(f"turning {side}", PRIORITY_NAVIGATION, now_ns, f"turn-{side}")
+            self._vibrate("turn", now_ns)
+            still_clear = self.free.clearance(percept.memory_points, prev_rel) >= self.free.safe_clearance_m() + 0.5
+            if gc.announce_lead_s > 0 and still_clear:
+                self._pending = (new_target, now_ns)
+                return prev_rel
+        self.target_heading_rad = new_target
+        return wrap_angle(new_target - heading)
+
+    def _blocked(self, now_ns: int, dt: float, percept, heading: float) -> Decision:
+        """No section is safe: stop, say so, and after a while turn toward the more open
+        side to look again (flow needs motion to see)."""
+        gc = self.gc
+        if self._blocked_since is None:
+            self._blocked_since = now_ns
+            self._say("no safe way. stopping", PRIORITY_SAFETY, now_ns, "no-way")
+            self._vibrate("stop", now_ns)
+        if not self._blocked_turned and (now_ns - self._blocked_since) / 1e9 >= gc.blocked_wait_s:
+            hist = percept.histogram()
+            ang = hist.column_angle_rad
+            left = hist.column_range_m[ang > 0].sum()
+            right = hist.column_range_m[ang < 0].sum()
+            side = 1.0 if left >= right else -1.0
+            self.target_heading_rad = wrap_angle(heading + side * math.radians(gc.blocked_turn_deg))
+            self._blocked_turned = True
+            self._say("turning left to look" if side > 0 else "turning right to look", PRIORITY_NAVIGATION, now_ns, "look")
+        if self._blocked_turned:
+            err = wrap_angle(self.target_heading_rad - heading)
+            if abs(err) > math.radians(5):
+                return self._out(0.0, math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err), dt,
+                                 "no safe way: turning to look")
+            self._blocked_since = now_ns          # turned; wait and look again
+            self._blocked_turned = False
+        return self._out(0.0, 0.0, dt, "no safe way")
+
+    def _corridor(self, percept):
+        gc = self.gc
+        res = percept.result
+        if res is None or res.n == 0 or not percept.depth_trusted:
+            return None
+        use = ~res.floor & ~res.inconsistent & np.isfinite(res.ttc_s)
+        w, h = self.image_size
+        grid = grid_ttt(res.x1_px[use], res.y1_px[use], res.ttc_s[use], w, h,
+                        gc.grid_rows, gc.grid_cols, gc.ttt_threshold_s)
+        cols = np.array([np.nanmean(grid[:, 0]) if np.isfinite(grid[:, 0]).any() else np.nan,
+                         np.nanmin(grid[:, 1:-1]) if np.isfinite(grid[:, 1:-1]).any() else np.nan,
+                         np.nanmean(grid[:, -1]) if np.isfinite(grid[:, -1]).any() else np.nan])
+        # temporal filter: a missing column keeps its last value (a bare wall gives no points)
+        upd = np.isfinite(cols)
+        self._ttt = np.where(upd & np.isfinite(self._ttt), self._ttt + gc.ttt_alpha * (cols - self._ttt),
+                             np.where(upd, cols, self._ttt))
+        filt = np.array([[self._ttt[0], self._ttt[1], self._ttt[2]]])
+        third = w / 3
+        left_du = res.du_px[use & (res.x1_px < third)]
+        right_du = res.du_px[use & (res.x1_px > 2 * third)]
+        return balance(filt, float(left_du.mean()) if left_du.size else -1.0,
+                       float(right_du.mean()) if right_du.size else 1.0, gc.wall_ttt_s)
+
+    def _out(self, v: float, omega: float, dt: float, reason: str) -> Decision:
+        v, omega = self.limiter.step(v, omega, dt)
+        self.last_reason = reason
+        return Decision(v, omega, reason)

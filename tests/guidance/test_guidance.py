@@ -1,0 +1,161 @@
+import math
+
+import numpy as np
+
+from hal.interfaces import CaneSample
+from hal.settings import DriveSettings
+from robotapp.guidance.core import Guidance
+from robotapp.guidance.corridor import balance, grid_ttt
+from robotapp.guidance.kinematics import DriveLimiter
+from robotapp.guidance.pace import Pace
+from robotapp.guidance.params import GuideConfig
+from robotapp.perception.maps import obstacle_map, safety_histogram
+from robotapp.perception.params import PerceptionConfig
+from robotapp.perception.pipeline import Percept
+
+GC = GuideConfig()
+PC = PerceptionConfig()
+DRIVE = DriveSettings()
+GRIP = CaneSample(0, 0, False, False, True)
+MS = 1_000_000
+
+
+class Ear:
+    def __init__(self):
+        self.said, self.buzz = [], []
+
+    def say(self, text, priority, now_ns, key=None):
+        self.said.append(text)
+
+    def vibrate(self, name, now_ns):
+        self.buzz.append(name)
+
+
+def percept(points):
+    pts = np.asarray(points, float).reshape(-1, 2)
+    ang, prox = obstacle_map(pts, np.linspace(-0.6, 0.6, 50), math.radians(70), math.radians(1), math.radians(2), 2.25, 0.5)
+    return Percept(1, 0, "lk", *(np.zeros(0, np.float32),) * 4, np.zeros((0, 3)), np.zeros(0), None, 1.0, True,
+                   pts, pts, ang, prox, {}, PC)
+
+
+def wall(x0, x1, y, n=40):
+    return [(x, y) for x in np.linspace(x0, x1, n)]
+
+
+def run(g, p, ticks=30, v=0.8):
+    d = None
+    for k in range(ticks):
+        d = g.step(k * 33 * MS, p, (0.0, 0.0, 0.0), GRIP, v)
+    return d
+
+
+def test_wall_ahead_on_the_left_turns_right():
+    # a wall across the left half of the way, 1.5 m ahead; the right is open
+    pts = [(1.5, y) for y in np.linspace(-0.05, 1.5, 40)]
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    d = run(g, percept(pts))
+    assert d.omega_rps < -0.1, d
+    assert d.v_mps > 0
+    assert "turning right" in ear.said and "turn" in ear.buzz
+
+
+def test_mirror_wall_on_the_right_turns_left():
+    pts = [(1.5, y) for y in np.linspace(-1.5, 0.05, 40)]
+    d = run(Guidance(GC, DRIVE, (320, 240)), percept(pts))
+    assert d.omega_rps > 0.1
+
+
+def test_open_space_goes_straight_at_the_pace():
+    g = Guidance(GC, DRIVE, (320, 240))
+    d = run(g, percept([]), ticks=60)
+    assert abs(d.omega_rps) < 1e-9 and math.isclose(d.v_mps, GC.start_speed_mps, rel_tol=1e-6)
+
+
+def test_no_safe_way_stops_and_says_so():
+    pts = [(0.55, y) for y in np.linspace(-2, 2, 200)]
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    d = run(g, percept(pts), ticks=30, v=0.0)
+    assert d.v_mps == 0.0
+    assert any("no safe way" in t for t in ear.said) and "stop" in ear.buzz
+
+
+def test_slows_as_the_obstacle_nears():
+    speeds = []
+    for dist in (3.0, 2.0, 1.3):
+        pts = [(dist, y) for y in np.linspace(-2, 2, 200)] + wall(0, dist, 1.0) + wall(0, dist, -1.0)
+        g = Guidance(GuideConfig(start_speed_mps=1.2), DRIVE, (320, 240))
+        speeds.append(run(g, percept(pts), ticks=90).v_mps)
+    assert speeds[0] > speeds[1] > speeds[2] > 0
+
+
+def test_corridor_balance_steers_away_from_the_nearer_wall():
+    grid = np.array([[1.0, np.nan, 3.0]])            # left TTT short: the left wall is near
+    sig = balance(grid, du_left=-1.0, du_right=1.0, wall_ttt_s=2.0)
+    assert sig.divergent and sig.control > 0 and not sig.wall_ahead
+    assert math.isclose(sig.control, 1 / 1.0 - 1 / 3.0)
+    sig2 = balance(np.array([[2.0, 1.0, 2.0]]), -1.0, 1.0, 2.0)
+    assert abs(sig2.control) < 1e-12 and sig2.wall_ahead
+    uniform = balance(np.array([[2.0, np.nan, 4.0]]), 1.0, 1.0, 2.0)   # eq. 14
+    assert not uniform.divergent and math.isclose(abs(uniform.control), 0.5 + 0.25)
+
+
+def test_grid_binning_ignores_ttt_above_threshold():
+    x = np.array([10.0, 20.0, 160.0, 300.0, 310.0])
+    y = np.full(5, 100.0)
+    t = np.array([1.0, 3.0, 2.0, 9.0, 4.0])
+    g = grid_ttt(x, y, t, 320, 240, 1, 3, 6.0)
+    assert np.allclose(g, [[2.0, 2.0, 4.0]])
+
+
+def test_pace_from_the_cane():
+    p = Pace(GC)
+    v0 = p.pace_mps
+    for _ in range(30):
+        p.update(CaneSample(0, 0, upper=True, lower=False, grip=True), 0.1, True)
+    assert math.isclose(p.pace_mps, v0 - 30 * 0.1 * GC.pace_rate_mps2) or p.pace_mps == GC.min_speed_mps
+    slow = p.pace_mps
+    for _ in range(100):
+        p.update(CaneSample(0, 0, upper=False, lower=True, grip=True), 0.1, True)
+    assert p.pace_mps == GC.max_speed_mps > slow
+    assert p.update(CaneSample(0, 0, False, False, grip=False), 0.1, True) == 0.0
+    held = p.pace_mps
+    p.update(CaneSample(0, 0, upper=False, lower=True, grip=True), 0.1, moving_at_pace=False)
+    assert p.pace_mps == held
+
+
+def test_drive_limits():
+    lim = DriveLimiter(GC, DRIVE)
+    v, w = lim.step(1.2, 0.0, 0.1)
+    assert math.isclose(v, GC.max_accel_mps2 * 0.1)
+    for _ in range(50):
+        lim.step(1.2, 0.0, 0.1)
+    v, _ = lim.step(0.0, 0.0, 0.1)
+    assert math.isclose(v, 1.2 - GC.max_decel_mps2 * 0.1)
+    slow_wheels = DriveSettings(max_wheel_rps=10.0)
+    lim2 = DriveLimiter(GC, slow_wheels)
+    lim2.reset(1.0, 1.0)
+    v, w = lim2.step(1.0, 1.0, 0.01)
+    left, right = slow_wheels.wheel_velocities(v, w)
+    assert max(abs(left), abs(right)) <= 10.0 + 1e-9 and math.isclose(w / v, 1.0)
+
+
+def test_histogram_and_obstacle_map():
+    pts = np.array([(1.0, math.tan(math.radians(20)) * 1.0)] * 3)        # 20 deg left, ~1.06 m
+    h = safety_histogram(pts, 35, math.radians(70), 8.0, 16, 2)
+    angles, sums = h.sections(7)
+    assert np.argmin(sums) == np.argmin(np.abs(angles - math.radians(20)))
+    assert sums.max() == 5 * 8.0
+    ang, prox = obstacle_map(pts, np.zeros(0), math.radians(70), math.radians(1), math.radians(2), 2.25, 0.5)
+    near = np.abs(ang - math.radians(20)) <= math.radians(2)
+    assert np.all(prox[near] == 1.0)
+    assert np.all(prox[np.abs(ang - math.radians(20)) > math.radians(3.5)] == 0.5)
+
+
+def test_turn_around_spins_on_the_spot():
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    g.turn("around", 0.0)
+    d = run(g, percept([]), ticks=20)
+    assert d.v_mps == 0.0 and abs(d.omega_rps) > 0.5 and "turning around" in ear.said

@@ -1,0 +1,130 @@
+import dataclasses
+import math
+
+import numpy as np
+
+from hal.interfaces import EncoderSample, Frame, GyroSample
+from hal.settings import CameraSettings, DriveSettings
+from robotapp.perception.depth import DepthStage, estimate_foe
+from robotapp.perception.params import PerceptionConfig
+from robotapp.perception.pipeline import Perception
+from robotapp.perception.synthetic import wall_sequence
+
+from tests.perception.synth import camera, floor_points, flow_of, wall_points
+
+PC = PerceptionConfig()
+
+
+def scene():
+    return np.concatenate([wall_points(3.0, (-1.5, 1.5), (0.1, 1.5), 300), floor_points((0.8, 4), (-1.5, 1.5), 200)])
+
+
+def rel_err(r, Z):
+    v = r.valid
+    return float(np.median(np.abs(r.depth_m[v] - Z[v]) / Z[v]))
+
+
+def test_pure_rotation_gives_no_depth_and_no_residual_flow():
+    cam = camera(mount_x_m=0.0)            # camera on the turning axis: rotation only
+    f, Z, R, T = flow_of(cam, scene(), 0.0, 0.0, 0.06)
+    assert np.hypot(f.x1 - f.x0, f.y1 - f.y0).max() > 5       # the raw flow is large
+    r = DepthStage(cam, PC).run(f, R, T, True)
+    assert np.abs(r.du_px).max() < 1e-6 and np.abs(r.dv_px).max() < 1e-6
+    assert not r.valid.any() and not r.obstacle.any()
+
+
+def test_plane_at_known_distance_gives_that_depth():
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1, noise_px=0.1)
+    r = DepthStage(cam, PC).run(f, R, T, True)
+    assert r.valid.sum() > 300
+    assert rel_err(r, Z) < 0.04
+    wall = r.obstacle
+    assert np.median(r.xy_robot_m[wall, 0]) == np.clip(np.median(r.xy_robot_m[wall, 0]), 2.85, 2.95)
+    assert abs(np.median(r.ttc_s[wall]) - 0.1 * (2.9 - cam.mount_m[0]) / 0.1) < 0.15
+
+
+def test_rotation_removal_is_what_makes_depth_right_while_turning():
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.04, dt_s=0.1, noise_px=0.1)
+    good = DepthStage(cam, PC).run(f, R, T, True)
+    bad = DepthStage(cam, PC).run(f, np.eye(3), T, True)
+    assert rel_err(good, Z) < 0.04
+    assert bad.valid.sum() < 0.5 * good.valid.sum() or rel_err(bad, Z) > 0.2
+
+
+def test_floor_points_are_floor_and_the_wall_is_an_obstacle():
+    cam = camera()
+    pts = np.concatenate([floor_points((0.8, 4), (-1.5, 1.5), 200), wall_points(3.0, (-1.5, 1.5), (0.2, 1.5), 200)])
+    f, Z, R, T = flow_of(cam, pts, 0.1, 0.0, 0.0, dt_s=0.1, noise_px=0.05)
+    r = DepthStage(cam, PC).run(f, R, T, True)
+    low, high = r.valid & (r.height_m < 0.05), r.valid & (r.height_m > 0.2)
+    assert low.sum() > 100 and high.sum() > 100
+    assert r.floor[low].mean() > 0.95 and not r.obstacle[r.floor].any()
+    assert r.obstacle[high].mean() > 0.9
+
+
+def test_speed_floor_and_near_foe_vectors():
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
+    slow = DepthStage(cam, PC).run(f, R, T, trust_depth=False)
+    assert not slow.valid.any() and np.isfinite(slow.ttc_s).any()   # TTC still there
+    pc = dataclasses.replace(PC, foe_exclusion_px=40.0)
+    r = DepthStage(cam, pc).run(f, R, T, True)
+    d0 = np.hypot(f.x0 - cam.cx - r.foe.x_px, f.y0 - cam.cy - r.foe.y_px)
+    assert (d0 < 40).any() and not r.valid[d0 < 38].any()
+    assert r.weight[d0 < 30].mean() < r.weight[d0 > 80].mean()
+
+
+def test_foe_robust_least_squares_and_fallback():
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1, noise_px=0.1)
+    stage = DepthStage(cam, PC)
+    true = stage.predicted_foe_px(T)
+    px0, py0 = f.x0 - cam.cx, f.y0 - cam.cy
+    du, dv = f.x1 - f.x0, f.y1 - f.y0
+    # 20% outliers pointing anywhere
+    rng = np.random.default_rng(5)
+    k = rng.random(du.size) < 0.2
+    du[k], dv[k] = rng.normal(0, 3, k.sum()), rng.normal(0, 3, k.sum())
+    ex, ey, spread, inl, ok = estimate_foe(px0, py0, du, dv, np.ones(du.size), (true[0] + 15, true[1] - 10),
+                                           dataclasses.replace(PC, foe_prior_px=100.0))
+    assert ok and math.hypot(ex - true[0], ey - true[1]) < 3.0 and inl > 0.6
+    few = f.size - 10
+    sub = type(f)(f.x0[few:], f.y0[few:], f.x1[few:], f.y1[few:], f.weight[few:], f.t0_ns, f.t1_ns)
+    r = stage.run(sub, R, T, True)
+    assert r.foe.source == "predicted"
+
+
+def _drive(per, seq, drive, yaw_rate):
+    s, prev = 0.0, None
+    b = drive.track_width_m / 2
+    for k, (t, g, (x, y, yaw)) in enumerate(seq):
+        if prev is not None:
+            s += math.hypot(x - prev[0], y - prev[1])
+        prev = (x, y)
+        per.ego.update(EncoderSample(t, k + 1, (s - yaw * b) / drive.wheel_radius_m, (s + yaw * b) / drive.wheel_radius_m, 0, 0),
+                       GyroSample(t, k + 1, yaw_rate))
+        p = per.process(Frame(t, k + 1, g))
+    return p, x
+
+
+def test_whole_pipeline_on_rendered_images_measures_the_wall():
+    drive = DriveSettings()
+    for method in ("lk", "corners"):
+        per = Perception(CameraSettings(), drive, PC, method)
+        scene_, seq = wall_sequence(per.cam, 3.0, 1.0, 0.0, 10, 30.0)
+        p, x = _drive(per, seq, drive, 0.0)
+        dp = p.depth_points
+        assert len(dp) > 100, method
+        truth = scene_.depth_at(dp[:, 0], dp[:, 1], x)
+        assert np.median(np.abs(dp[:, 2] - truth) / truth) < 0.08, method
+        assert p.foe is not None and p.frame_seq == 10
+
+
+def test_slow_robot_does_not_trust_flow_depth():
+    drive = DriveSettings()
+    per = Perception(CameraSettings(), drive, PC, "lk")
+    _, seq = wall_sequence(per.cam, 3.0, 0.1, 0.0, 6, 30.0)
+    p, _ = _drive(per, seq, drive, 0.0)
+    assert not p.depth_trusted and len(p.depth_points) == 0
