@@ -28,25 +28,49 @@ class App:
                                   watchdog_kick=watchdog_kick, stats_window=config.loop.stats_window,
                                   measure_jitter=measure_jitter)
         self.after_tick: list[Callable[[GuideRobot], None]] = []
+        # Called with the stop reason when the loop has ended, before the safe stop (sd_notify
+        # STOPPING), and after the devices are closed (the recorder finishes its file).
+        self.on_stopping: list[Callable[[str], None]] = []
+        self.on_exit: list[Callable[[str], None]] = []
+        self.overran = False
+        self._seen_overruns = 0
+
+    def overran_since_last_tick(self) -> bool:
+        """Did the loop overrun since the previous tick? (The replay answers from the recording.)"""
+        seen, self._seen_overruns = self._seen_overruns, self.loop.overruns
+        return self.loop.overruns > seen
 
     def _tick(self, now_ns: int) -> None:
-        self.robot.supervisor.note_overrun(self.loop.overruns > getattr(self, "_seen_overruns", 0))
-        self._seen_overruns = self.loop.overruns
+        self.overran = self.overran_since_last_tick()
+        self.robot.supervisor.note_overrun(self.overran)
         self.robot.tick(now_ns)
         for fn in self.after_tick:
             fn(self.robot)
 
     def run(self, ticks: int | None = None, *, close_hal: bool = True) -> LoopReport:
         self.robot.start()
+        reason = "tick failed"
         try:
             report = self.loop.run(ticks)
-            log.info("loop ended (%s)", self.stop.reason or f"{self.loop.ticks} ticks")
+            reason = self.stop.reason or f"{self.loop.ticks} ticks"
+            log.info("loop ended (%s)", reason)
             return report
         except BaseException:
             log.exception("tick failed; stopping the robot")
             raise
         finally:
+            self._call(self.on_stopping, reason)
             self.robot.safe_stop()
             if close_hal:
                 for exc in self.hal.close():
                     log.error("closing a device failed: %s", exc)
+            self._call(self.on_exit, reason)
+
+    @staticmethod
+    def _call(hooks, reason: str) -> None:
+        # A failing hook (a full disk under the recorder) must not skip the safe stop or the others.
+        for fn in hooks:
+            try:
+                fn(reason)
+            except Exception:
+                log.exception("exit hook %r failed", fn)
