@@ -1,0 +1,203 @@
+"""Moving-object detection and tracking (seed 004) on synthetic worlds whose answer is known.
+
+The worlds are ray-cast (robotapp/perception/moving_synth.py): a textured floor, textured
+vertical cylinders (people when they move, pillars when they do not), a textured backdrop
+ring (tall structure), seen by the robot's camera at its mount while the robot drives.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from robotapp.perception.moving import (CHI2_2DOF_ALPHA_0_1, CameraGeometry, Egomotion, MovingObjectDetector,
+                                        MovingParams, PlanarMotion, assess_tracks)
+from robotapp.perception.moving_synth import Cylinder, SynthCamera, World, render, robot_frame
+from robotapp.perception.tracking import Measurement, MultiTracker, Track
+
+CAM = SynthCamera()
+DT = 1 / 30
+
+
+def drive(world, n_frames, v_mps, omega_rps=0.0, stereo=False, params=None, seed=0):
+    """Render the robot driving through world; yield (k, pose, result, surface ids)."""
+    rng = np.random.default_rng(seed)
+    det = MovingObjectDetector(CAM.info(stereo), CAM.settings(stereo), params)
+    x = y = yaw = 0.0
+    prev = render(world, CAM, 0.0, (x, y, yaw), rng=rng)[0]
+    for k in range(1, n_frames + 1):
+        yaw += omega_rps * DT
+        x += v_mps * DT * math.cos(yaw - omega_rps * DT / 2)
+        y += v_mps * DT * math.sin(yaw - omega_rps * DT / 2)
+        pose = (x, y, yaw)
+        img, _, sid = render(world, CAM, k * DT, pose, rng=rng)
+        right = render(world, CAM, k * DT, pose, right=True, rng=rng)[0] if stereo else None
+        res = det.update(prev, img, Egomotion(v_mps, omega_rps, DT, 0.02, 0.005), right_gray=right)
+        prev = img
+        yield k, pose, res, sid
+
+
+def test_gate_is_the_chi2_quantile_at_alpha_0_1():
+    assert CHI2_2DOF_ALPHA_0_1 == pytest.approx(chi2.ppf(0.9, 2), abs=1e-3)
+    assert MovingParams().gate_chi2 == pytest.approx(4.6, abs=0.01)
+
+
+def test_predicted_flow_is_the_true_motion_of_a_static_point():
+    """Eq. 1 with the mount and an arc: project a world point before and after, compare."""
+    info, settings = CAM.info(), CAM.settings()
+    g = CameraGeometry(info, settings)
+    motion = PlanarMotion.compose([Egomotion(0.9, 0.4, DT)] * 3, 0.0, 0.0)
+    R, t = g.camera_motion(motion)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        ui, vi = int(rng.integers(0, g.width)), int(rng.integers(0, g.height))
+        z = rng.uniform(1.0, 8.0)                            # camera-z depth now
+        xc = np.array([(ui - g.cx) / g.fx * z, (vi - g.cy) / g.fy * z, z])
+        p_now = g.R_rc @ xc + g.mount_m                      # robot frame now
+        # the same static point in the earlier robot frame (the current pose there is motion)
+        c, s = math.cos(motion.yaw_rad), math.sin(motion.yaw_rad)
+        p_then = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ p_now + np.array([motion.x_m, motion.y_m, 0])
+        xc_then = g.R_cr @ (p_then - g.mount_m)
+        u_then, v_then = g.fx * xc_then[0] / xc_then[2] + g.cx, g.fy * xc_then[1] / xc_then[2] + g.cy
+        pu, pv = g.predict(R, t, np.full((g.height, g.width), 1.0 / z))
+        assert pu[vi, ui] == pytest.approx(u_then, abs=1e-6)
+        assert pv[vi, ui] == pytest.approx(v_then, abs=1e-6)
+
+
+def test_floor_inverse_depth_matches_the_mount():
+    g = CameraGeometry(CAM.info(), CAM.settings())
+    # the optical axis meets the floor at h / sin(pitch) along the axis
+    col, row = int(round(g.cx)), int(round(g.cy))
+    pitch = math.radians(CAM.pitch_down_deg)
+    assert 1.0 / g.rho_floor[row, col] == pytest.approx(CAM.mount_height_m / math.sin(pitch), rel=0.02)
+    assert (g.rho_floor[:5] == 0).all()      # above the horizon: no floor
+
+
+def test_static_scene_under_known_egomotion_gives_no_moving_pixels():
+    """Floor, a wall ring (tall structure) and the robot driving and turning: the static
+    world's flow is predicted, so nearly nothing is flagged and no track is confirmed."""
+    world = World(cylinders=[], backdrop_radius_m=12.0)
+    fractions = []
+    for k, _pose, res, _sid in drive(world, 8, v_mps=0.8, omega_rps=0.3):
+        fractions.append(res.mask.mean())
+        assert not res.confirmed
+    # per-pixel false alarms after the gate, the ROI and the opening (measured: mean ~0.1 %)
+    assert max(fractions) < 0.01 and np.mean(fractions) < 0.003, fractions
+
+
+def test_static_pillar_with_stereo_is_not_a_moving_object():
+    world = World(cylinders=[Cylinder(3.0, -0.8, radius_m=0.25, height_m=2.0, seed=3)], backdrop_radius_m=12.0)
+    for _k, _pose, res, _sid in drive(world, 12, v_mps=0.8, stereo=True):
+        assert not res.confirmed
+
+
+@pytest.mark.parametrize("direction", [+1, -1])
+def test_crossing_person_is_detected_and_tracked_with_the_right_velocity(direction):
+    """A textured person crosses 4 m ahead while the robot drives: detected, confirmed,
+    placed within 0.6 m, its ground velocity's lateral sign right (vy > 0 walks to the left)."""
+    vy = 1.2 * direction
+    person = Cylinder(4.0, -1.2 * direction, vy_mps=vy, seed=7)
+    world = World(cylinders=[person], backdrop_radius_m=14.0)
+    good = 0
+    last = None
+    for k, pose, res, sid in drive(world, 30, v_mps=0.6):
+        truth = robot_frame(pose, person.xy_at(k * DT))
+        # what is flagged is the person or the background it uncovered since the base frame
+        # (the flow spans frame_stride frames: ~15 px of travel)
+        near_person = cv2.dilate((sid == 1).astype(np.uint8), np.ones((31, 31), np.uint8)).astype(bool)
+        if res.mask.any():
+            assert (res.mask & near_person).sum() / res.mask.sum() > 0.85   # measured >= 0.88
+        conf = res.confirmed
+        if conf:
+            best = min(conf, key=lambda t: math.dist(t.position_m, truth))
+            if math.dist(best.position_m, truth) < 0.6:
+                good += 1
+                last = best
+    assert good >= 10
+    assert last.velocity_mps[1] * direction > 0.6        # lateral sign and rough size
+    assert abs(last.velocity_mps[0]) < 0.6               # it walks across, not toward
+
+
+def test_kalman_filter_converges_on_a_constant_velocity_target():
+    """Noisy positions of a target walking at (0.5, -1.0) m/s while the robot drives and
+    turns; the track's ground velocity converges, in robot axes."""
+    rng = np.random.default_rng(2)
+    tr = MultiTracker()
+    v, w = 0.7, 0.2
+    x = y = yaw = 0.0
+    target = np.array([5.0, 2.0])
+    tv = np.array([0.5, -1.0])
+    cov = np.diag([0.08 ** 2, 0.08 ** 2])
+    for k in range(1, 91):
+        yaw += w * DT
+        x += v * DT * math.cos(yaw - w * DT / 2)
+        y += v * DT * math.sin(yaw - w * DT / 2)
+        tw = target + tv * k * DT
+        meas = np.array(robot_frame((x, y, yaw), tuple(tw))) + rng.normal(0, 0.08, 2)
+        tr.predict(DT, v, w, 0.02, 0.005)
+        tracks = tr.update([Measurement(tuple(meas), cov)])
+    assert len(tracks) == 1 and tracks[0].confirmed
+    c, s = math.cos(yaw), math.sin(yaw)
+    v_robot_axes = np.array([c * tv[0] + s * tv[1], -s * tv[0] + c * tv[1]])
+    assert np.linalg.norm(np.array(tracks[0].velocity_mps) - v_robot_axes) < 0.15
+    truth = robot_frame((x, y, yaw), tuple(target + tv * 90 * DT))
+    assert math.dist(tracks[0].position_m, truth) < 0.1
+
+
+def test_assignment_keeps_identities_through_a_crossing():
+    """Two people cross each other's paths (an X); the Hungarian assignment on Mahalanobis
+    cost keeps each one's id before and after they meet."""
+    rng = np.random.default_rng(3)
+    tr = MultiTracker()
+    a0, av = np.array([4.0, 2.0]), np.array([0.0, -1.2])
+    b0, bv = np.array([4.0, -2.0]), np.array([0.3, 1.2])
+    cov = np.diag([0.05 ** 2, 0.05 ** 2])
+    ids_before = ids_after = None
+    for k in range(1, 100):
+        t = k * DT
+        ms = [Measurement(tuple(a0 + av * t + rng.normal(0, 0.05, 2)), cov),
+              Measurement(tuple(b0 + bv * t + rng.normal(0, 0.05, 2)), cov)]
+        order = rng.permutation(2)            # measurement order carries no identity
+        tr.predict(DT)
+        tracks = tr.update([ms[i] for i in order])
+        by_side = {}
+        for track in tracks:
+            if track.confirmed:
+                by_side["a" if track.velocity_mps[1] < 0 else "b"] = track.id
+        if k == 30:
+            ids_before = dict(by_side)
+        if k == 99:
+            ids_after = dict(by_side)
+            # after the crossing, a is on the right (y < 0) and b on the left
+            a_track = next(t_ for t_ in tracks if t_.id == ids_before["a"])
+            assert a_track.position_m[1] < -1.0
+    assert len(ids_before) == 2
+    assert ids_after == ids_before
+
+
+def _track(x, y, vx, vy, tid=1):
+    return Track(id=tid, confirmed=True, position_m=(x, y), velocity_mps=(vx, vy),
+                 position_cov_m2=np.eye(2) * 0.01, velocity_cov_m2=np.eye(2) * 0.01, hits=5, misses=0,
+                 age_frames=5)
+
+
+def test_encounters_time_distance_and_labels():
+    robot_v = 0.8
+    crossing_left = assess_tracks([_track(3.0, 2.0, 0.0, -1.2)], robot_v)[0]
+    # relative motion (-0.8, -1.2) from (3, 2): closest at t = 4.8 / 2.08 s
+    assert crossing_left.time_to_closest_s == pytest.approx(4.8 / 2.08, rel=1e-6)
+    assert crossing_left.closest_distance_m == pytest.approx(abs(3.0 * -1.2 - 2.0 * -0.8) / math.sqrt(2.08), rel=1e-6)
+    assert crossing_left.label == "person crossing from the left"
+    assert crossing_left.collision is False      # it passes 1.39 m away
+    right = assess_tracks([_track(2.5, -1.5, 0.0, 1.3)], robot_v)[0]
+    assert right.label == "person crossing from the right"
+    ahead = assess_tracks([_track(3.0, 0.1, -1.0, 0.0)], robot_v)[0]
+    assert ahead.label == "person ahead" and ahead.collision
+    assert ahead.time_to_closest_s == pytest.approx(3.0 / 1.8, rel=0.05)
+    away = assess_tracks([_track(3.0, 2.0, 0.0, 1.0)], robot_v)[0]
+    assert away.label == "" and not away.collision
+    assert assess_tracks([dataclasses.replace(_track(3.0, 0.0, -1.0, 0.0), confirmed=False)], robot_v) == []
