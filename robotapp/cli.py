@@ -18,6 +18,7 @@ COMMANDS = {
     "run": ("robotapp.commands.run", "run the robot on a board"),
     "check": ("robotapp.commands.check", "validate a board file and print its summary"),
     "bench": ("robotapp.commands.bench", "benchmarks (flow, tick, ...)"),
+    "sim": ("robotapp.commands.sim", "run the robot in the simulated world and score it"),
     "replay": ("robotapp.commands.replay", "run the app on a recorded walk (--check: bit-exact)"),
 }
 

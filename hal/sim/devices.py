@@ -1,0 +1,540 @@
+"""The sim devices: each reads or drives the World the sim clock owns (ctx.shared["world"]).
+
+Samples are taken at their device's period boundaries from the world's interpolated state,
+stamped with that boundary's time; faults from the scenario script or `--fault` change what
+a device delivers (see FAULT_EFFECTS), exactly where a real device would show them.
+"""
+from __future__ import annotations
+
+import math
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.clocks import VirtualClock
+from hal.errors import ConfigError, DeviceDisconnected, DeviceError
+from hal.interfaces import (BatterySample, CameraInfo, CaneSample, EncoderSample, Frame, GpsFix, GyroSample,
+                            HapticPattern, PRIORITY_INFO, Utterance)
+from hal.mock.devices import History
+from hal.schema import setting
+from hal.settings import (BatterySettings, CameraSettings, CaneSettings, ClockSettings, DriveSettings, GpsSettings,
+                          GyroSettings, HapticSettings, SpeechInSettings, SpeechOutSettings, camera_info)
+from hal.sim.render import CameraModel, FrameTruth, Renderer
+from hal.sim.scenario import load_scenario
+from hal.sim.world import World, _H_AL, _H_AR, _H_OM, _H_V
+
+# What each fault kind does, for the README and the report.
+FAULT_EFFECTS = {
+    "camera-freeze": "the camera keeps delivering frames (new seq and time) with the image frozen bit for bit",
+    "camera-stall": "the camera delivers no new frame (the newest one ages)",
+    "camera-disconnect": "Camera.latest raises DeviceDisconnected",
+    "camera-garbage": "frames arrive blank (all zero, a failed transfer)",
+    "encoder-stuck": "encoder samples keep coming with the counts frozen and zero speed",
+    "encoder-glitch": "every 7th encoder sample jumps by 300 rad on the left wheel",
+    "drive-disconnect": "every Drive call raises DeviceDisconnected; the motor controller's watchdog stops the wheels",
+    "gyro-stuck": "gyro samples keep coming with the rates frozen bit for bit",
+    "gyro-noise": "gyro noise of 0.6 rad/s standard deviation",
+    "gyro-disconnect": "Gyro.read raises DeviceDisconnected",
+    "grip-release": "the user lets go of the handle (grip sensor open, the user stops)",
+    "cane-disconnect": "Cane.read raises DeviceDisconnected",
+    "slip": "the wheels slip: the ground moves at half the wheel speed",
+    "battery-low": "the battery reports 5 percent",
+    "loop-stall": "every camera read blocks for 60 ms (the tick overruns)",
+}
+LOOP_STALL_NS = 60_000_000
+
+
+def _world(ctx) -> World:
+    world = ctx.shared.get("world")
+    if world is None:
+        raise ConfigError(ctx.board_path, "clock.driver", "the sim devices need the sim clock (driver = \"sim\")")
+    return world
+
+
+def _stream(seed: int, name: str) -> np.random.Generator:
+    return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
+
+class _Periodic:
+    role = "device"
+
+    def __init__(self, ctx, rate_hz: float):
+        self.world = _world(ctx)
+        self.clock = ctx.clock
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.closed = False
+
+    def _now(self) -> int:
+        if self.closed:
+            raise DeviceError(self.role, "read after close")
+        now = self.clock.now_ns()
+        self.world.sync(now)
+        return now
+
+    def _index(self, now: int) -> int:
+        return max(0, (now - self.world.t0_ns) // self.period_ns)
+
+    def _t(self, idx: int) -> int:
+        return self.world.t0_ns + idx * self.period_ns
+
+    def close(self) -> None:
+        self.closed = True
+
+
+# ---------------------------------------------------------------- clock
+
+@dataclass(frozen=True)
+class SimClockSettings(ClockSettings):
+    scenario: str = setting("doorway", doc="scenario name or file (robotapp sim --scenario overrides it)")
+    seed: int | None = setting(None, ge=0, doc="default: the scenario's seed")
+    realtime: bool = setting(False, doc="pace the sim to the wall clock")
+    physics_step_ms: float = setting(5.0, gt=0, le=50, doc="world integration step")
+
+
+class SimClock(VirtualClock):
+    """The virtual clock that owns the world: every advance steps the physics to the new time.
+    With realtime it sleeps to the wall clock and reads it, so ticks cost real time."""
+
+    def __init__(self, settings: SimClockSettings, ctx):
+        super().__init__(settings, ctx)
+        opts = ctx.options or {}
+        sc = load_scenario(opts.get("scenario") or settings.scenario)
+        seed = opts.get("seed")
+        if seed is None:
+            seed = settings.seed if settings.seed is not None else sc.seed
+        self.realtime = bool(opts.get("realtime", settings.realtime))
+        self.world = World(sc, int(seed), self._now_ns, step_ns=int(settings.physics_step_ms * 1e6),
+                           extra_faults=tuple(opts.get("faults", ())))
+        ctx.shared["world"] = self.world
+        self._start_ns = self._now_ns
+        self._wall0: int | None = None
+        self.on_advance(self.world.advance_to)
+
+    def now_ns(self) -> int:
+        if self.realtime and self._wall0 is not None:
+            return max(self._now_ns, self._start_ns + (time.perf_counter_ns() - self._wall0))
+        return self._now_ns
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        if not self.realtime:
+            return super().sleep_until_ns(t_ns)
+        if self._wall0 is None:      # the wall clock is anchored at the first sleep (after start-up)
+            self._wall0 = time.perf_counter_ns() - (self._now_ns - self._start_ns)
+        while True:
+            remaining = self._wall0 + (t_ns - self._start_ns) - time.perf_counter_ns()
+            if remaining <= 0:
+                break
+            time.sleep(remaining / 1e9)
+        super().sleep_until_ns(self.now_ns())
+
+    def stall_ns(self, dt_ns: int) -> None:
+        """A blocking call that takes dt_ns (fault injection)."""
+        if self.realtime:
+            time.sleep(dt_ns / 1e9)
+        else:
+            super().sleep_until_ns(self._now_ns + dt_ns)
+
+
+# ---------------------------------------------------------------- camera
+
+@dataclass(frozen=True)
+class SimCameraSettings(CameraSettings):
+    noise_std: float = setting(1.5, ge=0, le=50, doc="sensor noise, grey levels (standard deviation)")
+    latency_ms: float = setting(0.0, ge=0, le=1000, doc="capture to delivery")
+
+
+class SimCamera(_Periodic):
+    TRUTH_KEPT = 16
+
+    def __init__(self, settings: SimCameraSettings, ctx, role: str = "camera"):
+        super().__init__(ctx, settings.fps)
+        self.role = role
+        self.settings = settings
+        self._info = camera_info(settings)
+        w = self.world
+        sc = w.sc
+        ceiling_m = sc.ceiling.height_m if sc.ceiling else (None if sc.outdoor else 2.6)
+        ceiling_tex = sc.ceiling.texture if sc.ceiling else ("sky" if sc.outdoor else "ceiling")
+        i = self._info
+        model = CameraModel(i.width, i.height, i.fx, i.fy, i.cx, i.cy, tuple(i.distortion), settings.mount_x_m,
+                            settings.mount_y_m, settings.mount_height_m, settings.pitch_down_deg, settings.noise_std)
+        seed = int(_stream(w.seed, role).integers(1 << 31))
+        self.renderer = Renderer(w.geom, model, ceiling_m=ceiling_m, ceiling_texture=ceiling_tex,
+                                 person_texture="cloth", seed=seed)
+        self.right = None
+        if settings.stereo:
+            rmodel = CameraModel(**{**model.__dict__, "lateral_m": -settings.baseline_m})
+            self.right = Renderer(w.geom, rmodel, ceiling_m=ceiling_m, ceiling_texture=ceiling_tex,
+                                  person_texture="cloth", seed=seed + 1)
+        self.latency_ns = int(settings.latency_ms * 1e6)
+        self._frame: Frame | None = None
+        self._truth: dict[int, FrameTruth] = {}
+        self._fault = role == "camera"        # the camera-* faults hit the forward camera
+        w.cameras[role] = self
+
+    @property
+    def info(self) -> CameraInfo:
+        return self._info
+
+    def truth(self, seq: int) -> FrameTruth | None:
+        return self._truth.get(seq)
+
+    def render_at(self, t_ns: int, seq: int = -1) -> tuple[np.ndarray, np.ndarray | None, FrameTruth]:
+        """Render the world as this camera sees it at t_ns (the truth is kept by seq)."""
+        w = self.world
+        pose = w.pose_at(t_ns)
+        t_prev = t_ns - self.period_ns
+        people = w.people_for_render(t_ns)
+        gray, depth, obj = self.renderer.render(pose, people)
+        right = self.right.render(pose, people)[0] if self.right is not None else None
+        now_pos, prev_pos = w.person_positions(t_ns), w.person_positions(t_prev)
+        shift = {pid: (float(p[0] - prev_pos[pid][0]), float(p[1] - prev_pos[pid][1]))
+                 for pid, p in now_pos.items() if pid in prev_pos}
+        truth = FrameTruth(seq, t_ns, pose, w.pose_at(t_prev), depth, obj, shift, self.renderer)
+        return gray, right, truth
+
+    def latest(self) -> Frame | None:
+        now = self._now()
+        w = self.world
+        if self._fault:
+            if w.fault_active("camera-disconnect", now):
+                raise DeviceDisconnected(self.role, "the USB camera is gone")
+            if w.fault_active("loop-stall", now):
+                self.clock.stall_ns(LOOP_STALL_NS)
+                now = self._now()
+        idx = (now - w.t0_ns - self.latency_ns) // self.period_ns
+        if idx < 0:
+            return None
+        if self._fault and w.fault_active("camera-stall", now):
+            idx = min(idx, max(0, (w.fault_start("camera-stall", now) - w.t0_ns - self.latency_ns) // self.period_ns))
+        if self._frame is not None and self._frame.seq == idx:
+            return self._frame
+        t_cap = w.t0_ns + idx * self.period_ns
+        if self._fault and w.fault_active("camera-freeze", now) and self._frame is not None:
+            self._frame = Frame(t_cap, idx, self._frame.gray, right_gray=self._frame.right_gray)
+            return self._frame
+        if self._fault and w.fault_active("camera-garbage", now):
+            blank = np.zeros((self._info.height, self._info.width), np.uint8)
+            self._frame = Frame(t_cap, idx, blank, right_gray=blank if self.right else None)
+            return self._frame
+        gray, right, truth = self.render_at(t_cap, idx)
+        self._truth[idx] = truth
+        while len(self._truth) > self.TRUTH_KEPT:
+            del self._truth[next(iter(self._truth))]
+        self._frame = Frame(t_cap, idx, gray, right_gray=right)
+        return self._frame
+
+
+# ---------------------------------------------------------------- drive
+
+@dataclass(frozen=True)
+class SimDriveSettings(DriveSettings):
+    motor_lag_s: float = setting(0.08, ge=0, le=2, doc="time constant of the wheel speed")
+    max_wheel_accel_rps2: float = setting(40.0, gt=0, doc="wheel angular acceleration limit")
+    encoder_ticks_per_rev: int = setting(4096, ge=16)
+    encoder_rate_hz: float = setting(100.0, gt=0, le=2000)
+    slip: float = setting(0.0, ge=0, lt=1, doc="share of wheel speed lost to the ground, always")
+    footprint_offset_m: float = setting(0.0, doc="footprint centre ahead of the wheel axle")
+    body_height_m: float = setting(1.0, gt=0, doc="obstacles starting above this do not touch the robot")
+
+
+class SimDrive(_Periodic):
+    role = "drive"
+
+    def __init__(self, settings: SimDriveSettings, ctx):
+        super().__init__(ctx, settings.encoder_rate_hz)
+        self.settings = settings
+        self.world.attach_drive(settings)
+        self.commands = History()          # (t_ns, (left_rps, right_rps))
+        self.q_rad = 2 * math.pi / settings.encoder_ticks_per_rev
+        self._last: EncoderSample | None = None
+        self._stuck: tuple[float, float] | None = None
+
+    def _bus(self) -> int:
+        now = self._now()
+        if self.world.fault_active("drive-disconnect", now):
+            raise DeviceDisconnected("drive", "the motor controller does not answer")
+        return now
+
+    def set_wheel_velocities(self, left_rps: float, right_rps: float) -> None:
+        now = self._bus()
+        lim = self.settings.max_wheel_rps
+        cmd = (max(-lim, min(lim, float(left_rps))), max(-lim, min(lim, float(right_rps))))
+        self.world.command_wheels(*cmd)
+        self.commands.append(now, cmd)
+
+    def set_velocity(self, v_mps: float, omega_rps: float) -> None:
+        self.set_wheel_velocities(*self.settings.wheel_velocities(v_mps, omega_rps))
+
+    def stop(self) -> None:
+        now = self._bus()
+        self.world.command_wheels(0.0, 0.0)
+        self.commands.append(now, (0.0, 0.0))
+
+    def _counts(self, t_ns: int) -> tuple[float, float]:
+        r = self.world.state_at(t_ns)
+        q = self.q_rad
+        return math.floor(r[_H_AL] / q) * q, math.floor(r[_H_AR] / q) * q
+
+    def read_encoders(self) -> EncoderSample | None:
+        now = self._bus()
+        idx = self._index(now)
+        if self._last is not None and self._last.seq == idx:
+            return self._last
+        t = self._t(idx)
+        w = self.world
+        if w.fault_active("encoder-stuck", now):
+            if self._stuck is None:
+                self._stuck = (self._last.left_rad, self._last.right_rad) if self._last else (0.0, 0.0)
+            self._last = EncoderSample(t, idx, self._stuck[0], self._stuck[1], 0.0, 0.0)
+            return self._last
+        self._stuck = None
+        left, right = self._counts(t)
+        pl, pr = self._counts(t - self.period_ns)
+        dt = self.period_ns / 1e9
+        if w.fault_active("encoder-glitch", now) and idx % 7 == 0:
+            left += 300.0
+        self._last = EncoderSample(t, idx, left, right, (left - pl) / dt, (right - pr) / dt)
+        return self._last
+
+
+# ---------------------------------------------------------------- gyro
+
+@dataclass(frozen=True)
+class SimGyroSettings(GyroSettings):
+    rate_hz: float = setting(100.0, gt=0, le=2000)
+    bias_rps: float = setting(0.003, doc="constant yaw-rate bias")
+    noise_rps: float = setting(0.004, ge=0, doc="white noise per sample, standard deviation")
+    accel_noise_mps2: float = setting(0.05, ge=0)
+
+
+class SimGyro(_Periodic):
+    role = "gyro"
+
+    def __init__(self, settings: SimGyroSettings, ctx):
+        super().__init__(ctx, settings.rate_hz)
+        self.settings = settings
+        rng = _stream(self.world.seed, "gyro")
+        self._noise = rng.standard_normal((65536, 4))
+        self._last: GyroSample | None = None
+        self._stuck: GyroSample | None = None
+
+    def read(self) -> GyroSample | None:
+        now = self._now()
+        w = self.world
+        if w.fault_active("gyro-disconnect", now):
+            raise DeviceDisconnected("gyro", "no answer on the I2C bus")
+        idx = self._index(now)
+        if self._last is not None and self._last.seq == idx:
+            return self._last
+        t = self._t(idx)
+        if w.fault_active("gyro-stuck", now) and self._last is not None:
+            self._stuck = self._stuck or self._last
+            s = self._stuck
+            self._last = GyroSample(t, idx, s.yaw_rate_rps, s.rates_rps, s.accel_mps2)
+            return self._last
+        self._stuck = None
+        s = self.settings
+        n = self._noise[idx % len(self._noise)]
+        row = w.state_at(t)
+        prev = w.state_at(t - self.period_ns)
+        sigma = s.noise_rps + (0.6 if w.fault_active("gyro-noise", now) else 0.0)
+        yaw = float(row[_H_OM]) + s.bias_rps + sigma * n[0]
+        ax = (float(row[_H_V]) - float(prev[_H_V])) / (self.period_ns / 1e9) + s.accel_noise_mps2 * n[1]
+        ay = float(row[_H_V] * row[_H_OM]) + s.accel_noise_mps2 * n[2]
+        az = 9.81 + s.accel_noise_mps2 * n[3]
+        self._last = GyroSample(t, idx, yaw, (s.noise_rps * n[2], s.noise_rps * n[3], yaw), (ax, ay, az))
+        return self._last
+
+
+# ---------------------------------------------------------------- cane, haptic, speech
+
+@dataclass(frozen=True)
+class SimCaneSettings(CaneSettings):
+    rate_hz: float = setting(100.0, gt=0, le=2000)
+
+
+class SimCane(_Periodic):
+    role = "cane"
+
+    def __init__(self, settings: SimCaneSettings, ctx):
+        super().__init__(ctx, settings.rate_hz)
+
+    def read(self) -> CaneSample | None:
+        now = self._now()
+        w = self.world
+        if w.fault_active("cane-disconnect", now):
+            raise DeviceDisconnected("cane", "the handle's cable is unplugged")
+        idx = self._index(now)
+        return CaneSample(self._t(idx), idx, w.upper, w.lower, w.user_grip)
+
+
+class SimHaptic:
+    role = "haptic"
+
+    def __init__(self, settings: HapticSettings, ctx):
+        self.world = _world(ctx)
+        self.clock = ctx.clock
+        self.levels = History()
+        self.patterns = History()
+        self._level = 0.0
+        self.closed = False
+
+    def set_intensity(self, level: float) -> None:
+        level = min(1.0, max(0.0, float(level)))
+        if level != self._level or not len(self.levels):
+            now = self.clock.now_ns()
+            self.levels.append(now, level)
+            self.world.haptic_levels.append((now, level))
+            self._level = level
+
+    def play(self, pattern: HapticPattern) -> None:
+        now = self.clock.now_ns()
+        self.patterns.append(now, pattern.name)
+        self.world.haptic_patterns.append((now, pattern.name))
+
+    def off(self) -> None:
+        self.set_intensity(0.0)
+
+    def close(self) -> None:
+        self.off()
+        self.closed = True
+
+
+class SimSpeechOut:
+    """Records what was said; 'speaks' for as long as the words take at the set rate."""
+    role = "speech_out"
+
+    def __init__(self, settings: SpeechOutSettings, ctx):
+        self.world = _world(ctx)
+        self.clock = ctx.clock
+        self.settings = settings
+        self.spoken = History()
+        self._until_ns = 0
+        self.closed = False
+
+    def say(self, text: str, priority: int = PRIORITY_INFO) -> None:
+        now = self.clock.now_ns()
+        self.spoken.append(now, (text, priority))
+        self.world.spoken.append((now, text, priority))
+        self._until_ns = now + int(max(1, len(text.split())) * 60e9 / self.settings.rate_wpm) + 200_000_000
+
+    def is_speaking(self) -> bool:
+        return self.clock.now_ns() < self._until_ns
+
+    def cancel(self) -> None:
+        self._until_ns = 0
+
+    def texts(self) -> list[str]:
+        return [t for t, _ in self.spoken.values()]
+
+    def close(self) -> None:
+        self.closed = True
+
+
+@dataclass(frozen=True)
+class SimSpeechInSettings(SpeechInSettings):
+    latency_ms: float = setting(250.0, ge=0, le=5000, doc="end of the utterance to the recognised text")
+
+
+class SimSpeechIn:
+    """The scenario's spoken phrases as recognised text (through the real recogniser on
+    synthesised audio once the speech team routes it; as text until then)."""
+    role = "speech_in"
+
+    def __init__(self, settings: SimSpeechInSettings, ctx):
+        self.world = _world(ctx)
+        self.clock = ctx.clock
+        self.latency_ns = int(settings.latency_ms * 1e6)
+        self._next = 0
+        self._seq = 0
+        self.closed = False
+
+    def poll(self) -> list[Utterance]:
+        now = self.clock.now_ns()
+        self.world.sync(now)
+        script = self.world.speech_script
+        out = []
+        while self._next < len(script) and script[self._next][0] + self.latency_ns <= now:
+            end_ns, text, conf = script[self._next]
+            self._next += 1
+            self._seq += 1
+            out.append(Utterance(end_ns, self._seq, text, conf))
+        return out
+
+    def close(self) -> None:
+        self.closed = True
+
+
+# ---------------------------------------------------------------- gps, battery
+
+@dataclass(frozen=True)
+class SimGpsSettings(GpsSettings):
+    rate_hz: float = setting(1.0, gt=0, le=20)
+
+
+class SimGps(_Periodic):
+    """Fixes only where the scenario has [gps] (outdoors): truth plus a random walk and noise."""
+    role = "gps"
+
+    def __init__(self, settings: SimGpsSettings, ctx):
+        super().__init__(ctx, settings.rate_hz)
+        self._rng = _stream(self.world.seed, "gps")
+        self._walk = np.zeros(2)
+        self._idx = -1
+        self._last: GpsFix | None = None
+
+    def read(self) -> GpsFix | None:
+        now = self._now()
+        spec = self.world.sc.gps
+        if spec is None:
+            return None
+        idx = self._index(now)
+        if idx == self._idx:
+            return self._last
+        while self._idx < idx:          # the random walk advances once per fix, deterministically
+            self._idx += 1
+            self._walk = 0.95 * self._walk + self._rng.normal(0, spec.noise_m * 0.3, 2)
+        t = self._t(idx)
+        x, y, _ = self.world.pose_at(t)
+        ex, ey = self._walk + self._rng.normal(0, spec.noise_m * 0.5, 2)
+        lat0, lon0 = spec.origin_deg
+        lat = lat0 + (y + ey) / 111_320.0
+        lon = lon0 + (x + ex) / (111_320.0 * math.cos(math.radians(lat0)))
+        self._last = GpsFix(t, idx, lat, lon, 20.0, spec.hdop, 1, spec.satellites)
+        return self._last
+
+
+@dataclass(frozen=True)
+class SimBatterySettings(BatterySettings):
+    capacity_wh: float = setting(60.0, gt=0)
+    full_v: float = setting(12.6, gt=0)
+    empty_v: float = setting(10.5, gt=0)
+    internal_ohm: float = setting(0.08, ge=0)
+    idle_w: float = setting(12.0, ge=0, doc="computer, camera and sensors")
+    motor_w_per_rps: float = setting(0.5, ge=0, doc="motor power per rad/s of each wheel")
+    rate_hz: float = setting(2.0, gt=0, le=100)
+
+
+class SimBattery(_Periodic):
+    role = "battery"
+
+    def __init__(self, settings: SimBatterySettings, ctx):
+        super().__init__(ctx, settings.rate_hz)
+        self.settings = settings
+        w = self.world
+        w.battery_capacity_wh, w.idle_w, w.motor_w_per_rps = settings.capacity_wh, settings.idle_w, settings.motor_w_per_rps
+
+    def read(self) -> BatterySample | None:
+        now = self._now()
+        w = self.world
+        idx = self._index(now)
+        s = self.settings
+        frac = w.battery_fraction
+        if w.fault_active("battery-low", now):
+            frac = min(frac, 0.05)
+        ocv = s.empty_v + (s.full_v - s.empty_v) * frac
+        current = w.power_w / max(ocv, 1.0)
+        return BatterySample(self._t(idx), idx, ocv - s.internal_ohm * current, frac, current)

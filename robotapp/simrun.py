@@ -1,0 +1,457 @@
+"""Runs the real app on the sim board and scores it against the world's truth.
+
+The only robotapp module that reads the world (hal.extras["world"]); the robot itself never
+does. What it reads from the robot, all optional (null in the report while absent):
+- robot.last_percept.frame_seq, .depth_points ((N, 3) x_px, y_px, z_m in that camera frame),
+  .x, .y, .u, .v (flow vectors, px), .flow_backend, .tracks (each with bbox_px (x0, y0, x1, y1)
+  or x_px/y_px), .ground_speed_mps, .safety_histogram, .heading_rad;
+- robot.events (dicts with t_s and kind), robot.mode, robot.command, robot.last_snapshot.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hal.board import build_hal
+from hal.sim.render import PERSON_ID0
+from hal.sim.scenario import Fault
+from robotapp.app import App
+from robotapp.config import load_board
+
+# fault kind -> supervisor cause codes (prefixes) that count as detecting it
+FAULT_CAUSES = {
+    "camera-freeze": ("camera-",), "camera-stall": ("camera-",), "camera-disconnect": ("camera-",),
+    "camera-garbage": ("camera-",),
+    "encoder-stuck": ("drive-", "encoder-", "wheel-stall", "gyro-disagrees"),
+    "encoder-glitch": ("drive-", "encoder-"), "drive-disconnect": ("drive-",),
+    "gyro-stuck": ("gyro-",), "gyro-noise": ("gyro-",), "gyro-disconnect": ("gyro-",),
+    "grip-release": ("grip-",), "cane-disconnect": ("cane-",),
+    "slip": ("slip", "wheel-", "ground-"), "battery-low": ("battery-",), "loop-stall": ("loop-",),
+}
+DEPTH_RANGE_M = (0.5, 4.0)
+MAX_DEPTH_SAMPLES = 2_000_000
+PERSON_MIN_PIXELS = 60          # a person smaller than this in the image is not expected to be detected
+
+
+@dataclass
+class SimOptions:
+    board: str = "boards/sim.toml"
+    scenario: str | None = None
+    duration_s: float | None = None
+    seed: int | None = None
+    out_dir: str | None = None
+    realtime: bool = False
+    video: bool = False
+    faults: tuple[Fault, ...] = ()
+    progress: bool = True
+
+
+@dataclass
+class _Scores:
+    depth_rel: list = field(default_factory=list)
+    depth_n: int = 0
+    flow_points: list = field(default_factory=list)
+    flow_backend: Any = None
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    frames_with_person: int = 0
+    frames_detected: int = 0
+    tracks_seen: bool = False
+    gs_err: list = field(default_factory=list)
+
+
+def _finite(v):
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return v if math.isfinite(v) else None
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, dict):
+        return {str(k): _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _finite(v.tolist())
+    return v
+
+
+def _track_centre(track) -> tuple[float, float] | None:
+    get = (lambda k: track.get(k)) if isinstance(track, dict) else (lambda k: getattr(track, k, None))
+    box = get("bbox_px")
+    if box is not None:
+        x0, y0, x1, y1 = box
+        return (x0 + x1) / 2, (y0 + y1) / 2
+    x, y = get("x_px"), get("y_px")
+    return None if x is None or y is None else (float(x), float(y))
+
+
+def person_boxes(truth) -> dict[int, tuple[int, int, int, int]]:
+    """Visible people in a frame: object id -> pixel bbox (x0, y0, x1, y1)."""
+    obj = truth.object_id
+    ys, xs = np.nonzero(obj >= PERSON_ID0)
+    out = {}
+    if not len(ys):
+        return out
+    ids = obj[ys, xs]
+    for pid in np.unique(ids):
+        m = ids == pid
+        if m.sum() >= PERSON_MIN_PIXELS:
+            out[int(pid)] = (int(xs[m].min()), int(ys[m].min()), int(xs[m].max()), int(ys[m].max()))
+    return out
+
+
+class SimRun:
+    def __init__(self, opts: SimOptions):
+        self.opts = opts
+        self.config = load_board(opts.board)
+        options = {"scenario": opts.scenario, "seed": opts.seed, "realtime": opts.realtime, "faults": tuple(opts.faults)}
+        self.hal = build_hal(self.config.devices, self.config.path, options=options)
+        self.world = self.hal.extras.get("world")
+        if self.world is None:
+            self.hal.close()
+            from hal.errors import ConfigError
+            raise ConfigError(self.config.path, "clock.driver", "robotapp sim needs the sim clock (driver = \"sim\")")
+        sc = self.world.sc
+        self.duration_s = opts.duration_s if opts.duration_s is not None else sc.duration_s
+        self.out = Path(opts.out_dir or f"sim-out/{sc.name}")
+        self.app = App(self.hal, self.config, measure_jitter=opts.realtime)
+        self.app.after_tick.append(self._after_tick)
+        self.scores = _Scores()
+        self._last_percept_seq = None
+        self._last_video_seq = None
+        self._video = None
+        self._wall0 = time.perf_counter()
+        self._next_progress = 0.0
+        self.loop_report = None
+
+    # ------------------------------------------------------------------ per tick
+    def _after_tick(self, robot) -> None:
+        w = self.world
+        p = getattr(robot, "last_percept", None)
+        if p is not None and getattr(p, "frame_seq", None) != self._last_percept_seq:
+            self._last_percept_seq = getattr(p, "frame_seq", None)
+            self._score_percept(p)
+        if self.opts.video:
+            self._video_frame(robot)
+        if self.opts.progress:
+            self._progress(robot)
+        if w.t_s >= self.duration_s:
+            self.app.stop.set("duration")
+
+    def _score_percept(self, p) -> None:
+        s, w = self.scores, self.world
+        s.flow_backend = getattr(p, "flow_backend", s.flow_backend)
+        xs = getattr(p, "x", None)
+        if xs is not None:
+            s.flow_points.append(len(xs))
+        truth = w.truth("camera", p.frame_seq) if p.frame_seq is not None else None
+        pts = getattr(p, "depth_points", None)
+        if pts is not None and truth is not None and len(pts) and s.depth_n < MAX_DEPTH_SAMPLES:
+            pts = np.asarray(pts, np.float64).reshape(-1, 3)
+            H, W = truth.depth_m.shape
+            xi = np.clip(np.round(pts[:, 0]).astype(int), 0, W - 1)
+            yi = np.clip(np.round(pts[:, 1]).astype(int), 0, H - 1)
+            zt = truth.depth_m[yi, xi].astype(np.float64)
+            static = truth.object_id[yi, xi] < PERSON_ID0
+            ok = static & (zt >= DEPTH_RANGE_M[0]) & (zt <= DEPTH_RANGE_M[1]) & np.isfinite(pts[:, 2])
+            rel = np.abs(pts[ok, 2] - zt[ok]) / zt[ok]
+            s.depth_rel.append(rel)
+            s.depth_n += len(rel)
+        tracks = getattr(p, "tracks", None)
+        if tracks is not None and truth is not None:
+            s.tracks_seen = True
+            boxes = person_boxes(truth)
+            matched = set()
+            for tr in tracks:
+                c = _track_centre(tr)
+                hit = None
+                if c is not None:
+                    for pid, (x0, y0, x1, y1) in boxes.items():
+                        if pid not in matched and x0 - 10 <= c[0] <= x1 + 10 and y0 - 10 <= c[1] <= y1 + 10:
+                            hit = pid
+                            break
+                if hit is None:
+                    s.fp += 1
+                else:
+                    matched.add(hit)
+                    s.tp += 1
+            s.fn += len(boxes) - len(matched)
+            if boxes:
+                s.frames_with_person += 1
+                s.frames_detected += bool(matched)
+        gs = getattr(p, "ground_speed_mps", None)
+        if gs is not None and truth is not None:
+            row = w.state_at(truth.t_ns)
+            gc = self.config.settings("ground_camera")
+            # the ground camera's speed over the ground: forward speed plus the turn's sweep
+            v_true = math.hypot(float(row[8]), float(row[9]) * (gc.mount_x_m if gc is not None else 0.0))
+            if v_true > 0.05:
+                s.gs_err.append(abs(float(gs) - v_true) / v_true)
+
+    def _progress(self, robot) -> None:
+        wall = time.perf_counter() - self._wall0
+        if wall < self._next_progress:
+            return
+        self._next_progress = wall + 0.5
+        w = self.world
+        speed = w.t_s / wall if wall > 0 else 0.0
+        end = "\r" if sys.stderr.isatty() else "\n"
+        print(f"sim {w.t_s:6.1f}/{self.duration_s:g} s  x{speed:4.1f} real time  mode {robot.mode.value:8s}  "
+              f"distance {w.distance_m:5.1f} m  collisions {len(w.collisions)}", end=end, file=sys.stderr, flush=True)
+
+    # ------------------------------------------------------------------ video
+    def _video_frame(self, robot) -> None:
+        import cv2
+        snap = robot.last_snapshot
+        if snap is None or snap.frame is None or snap.frame.seq == self._last_video_seq:
+            return
+        self._last_video_seq = snap.frame.seq
+        img = cv2.cvtColor(snap.frame.gray, cv2.COLOR_GRAY2BGR)
+        scale = 2
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        H, W = img.shape[:2]
+        p = getattr(robot, "last_percept", None)
+        if p is not None and all(getattr(p, k, None) is not None for k in ("x", "y", "u", "v")):
+            for x, y, u, v in zip(*(np.asarray(getattr(p, k), float) for k in ("x", "y", "u", "v"))):
+                a = (int(x * scale), int(y * scale))
+                b = (int((x + 3 * u) * scale), int((y + 3 * v) * scale))
+                cv2.arrowedLine(img, a, b, (0, 255, 0), 1, tipLength=0.3)
+        hist = getattr(p, "safety_histogram", None) if p is not None else None
+        if hist is not None and len(hist):
+            hist = np.asarray(hist, float)
+            top = max(float(hist.max()), 1e-9)
+            bw = W / len(hist)
+            for i, hv in enumerate(hist):
+                hh = int(60 * hv / top)
+                cv2.rectangle(img, (int(i * bw), H - hh), (int((i + 1) * bw) - 1, H), (255, 160, 0), -1)
+        heading = getattr(p, "heading_rad", None) if p is not None else None
+        cmd = robot.command
+        if heading is None and (cmd.v_mps or cmd.omega_rps):
+            heading = math.atan2(cmd.omega_rps * 0.5, max(cmd.v_mps, 0.05))
+        if heading is not None:
+            base = (W // 2, H - 10)
+            tip = (int(base[0] - 80 * math.sin(heading)), int(base[1] - 80 * math.cos(heading)))
+            cv2.arrowedLine(img, base, tip, (0, 0, 255), 3, tipLength=0.25)
+        cv2.putText(img, f"t {self.world.t_s:5.1f} s  {robot.mode.value}  v {cmd.v_mps:.2f} m/s",
+                    (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 255, 255), 1, cv2.LINE_AA)
+        if self._video is None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            fps = self.hal.camera.info.fps
+            self._video = cv2.VideoWriter(str(self.out / "camera.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), fps, (W, H))
+        self._video.write(img)
+
+    # ------------------------------------------------------------------ run and report
+    def run(self) -> dict:
+        restore = self.app.stop.install_signal_handlers() if self.opts.progress else (lambda: None)
+        try:
+            self.loop_report = self.app.run(None, close_hal=False)
+        finally:
+            restore()
+            if self._video is not None:
+                self._video.release()
+            if self.opts.progress:
+                print(file=sys.stderr)
+        report = self.report()
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "report.json").write_text(json.dumps(_finite(report), indent=2) + "\n")
+        draw_trajectory(self.world, self.out / "trajectory.png")
+        for exc in self.hal.close():
+            print(f"closing a device failed: {exc}", file=sys.stderr)
+        return report
+
+    def report(self) -> dict:
+        w, s, robot = self.world, self.scores, self.app.robot
+        lr = self.loop_report
+        sim_time = w.t_s
+        offset = (robot.start_ns - w.t0_ns) / 1e9
+        robot_events = [dict(e, t_s=round(e["t_s"] + offset, 4)) for e in robot.events]
+        events = sorted(robot_events + list(w.events), key=lambda e: e["t_s"])
+        depth = np.concatenate(s.depth_rel) if s.depth_rel else np.zeros(0)
+        st = w.stats
+        return {
+            "scenario": w.sc.name, "seed": w.seed, "board": self.config.path,
+            "sim_time_s": round(sim_time, 3), "wall_time_s": round(time.perf_counter() - self._wall0, 3),
+            "outcome": {
+                "collisions": len(w.collisions),
+                "min_clearance_m": round(w.min_clearance_m, 4) if math.isfinite(w.min_clearance_m) else None,
+                "success": (w.reached_success_s is not None) if w.sc.success is not None else None,
+                "distance_m": round(w.distance_m, 3),
+                "mean_speed_mps": round(w.distance_m / sim_time, 4) if sim_time > 0 else None,
+                "success_s": w.reached_success_s,
+                "user_min_clearance_m": round(w.user_min_clearance_m, 4) if math.isfinite(w.user_min_clearance_m) else None,
+                "collision_list": list(w.collisions),
+            },
+            "loop": {
+                "rate_hz": lr.rate_hz if lr else None, "ticks": lr.ticks if lr else None,
+                "overruns": lr.overruns if lr else None,
+                "tick_ms_median": lr.tick_ms_median if lr else None, "tick_ms_p99": lr.tick_ms_p99 if lr else None,
+                "jitter_ms_p99": lr.jitter_ms_p99 if (lr and self.opts.realtime) else None,
+            },
+            "perception": {
+                "flow_backend": s.flow_backend,
+                "flow_points_median": float(np.median(s.flow_points)) if s.flow_points else None,
+                "depth_rel_error_median": float(np.median(depth)) if len(depth) else None,
+                "depth_samples": int(len(depth)) if s.depth_rel else None,
+            },
+            "moving": self._moving(),
+            "ground_speed": {
+                "mean_abs_rel_error": float(np.mean(s.gs_err)) if s.gs_err else None,
+                "samples": len(s.gs_err) if s.gs_err else None,
+            },
+            "user": {
+                "speed_mps_mean": round(st["user_distance_m"] / st["time_s"], 4) if st["time_s"] else None,
+                "cane_upper_s": round(st["upper_s"], 3), "cane_lower_s": round(st["lower_s"], 3),
+                "grip_released_s": round(st["released_s"], 3),
+            },
+            "faults": self._faults(events),
+            "events": events,
+        }
+
+    def _moving(self) -> dict:
+        s = self.scores
+        if not s.tracks_seen:
+            return {"true_positives": None, "false_positives": None, "false_negatives": None,
+                    "precision": None, "recall": None, "frame_recall": None}
+        return {"true_positives": s.tp, "false_positives": s.fp, "false_negatives": s.fn,
+                "precision": s.tp / (s.tp + s.fp) if s.tp + s.fp else None,
+                "recall": s.tp / (s.tp + s.fn) if s.tp + s.fn else None,
+                "frame_recall": s.frames_detected / s.frames_with_person if s.frames_with_person else None}
+
+    def _faults(self, events: list[dict]) -> list[dict]:
+        w = self.world
+        safety = [e for e in events if e.get("kind") == "safety" and e.get("source") != "sim"]
+        drive = getattr(self.hal.drive, "commands", None)
+        zero_times = [(t - w.t0_ns) / 1e9 for t, cmd in drive if cmd == (0.0, 0.0)] if drive is not None else []
+        out = []
+        for f in w.faults:
+            injected = (f.start_ns - w.t0_ns) / 1e9
+            if injected > w.t_s:
+                continue
+            prefixes = FAULT_CAUSES.get(f.kind, ())
+            detected = None
+            prev: set = set()
+            for e in safety:
+                causes = set(e.get("causes", []))
+                if e["t_s"] >= injected and any(c.startswith(prefixes) for c in causes - prev):
+                    detected = e["t_s"]
+                    break
+                prev = causes
+            stopped = next((t for t in zero_times if detected is not None and t >= detected - 1e-9), None)
+            out.append({"kind": f.kind, "injected_s": round(injected, 4),
+                        "duration_s": round((f.end_ns - f.start_ns) / 1e9, 4),
+                        "detected_s": detected, "stopped_s": round(stopped, 4) if stopped is not None else None})
+        return out
+
+
+def summary(report: dict) -> str:
+    o, l, u = report["outcome"], report["loop"], report["user"]
+    lines = [f"scenario {report['scenario']} (seed {report['seed']}): {report['sim_time_s']:.1f} s simulated "
+             f"in {report['wall_time_s']:.1f} s",
+             f"  outcome: {o['collisions']} collisions, min clearance {o['min_clearance_m']} m, "
+             f"success {o['success']}, distance {o['distance_m']:.2f} m, mean speed {o['mean_speed_mps']} m/s",
+             f"  loop: {l['ticks']} ticks at {l['rate_hz']:g} Hz, {l['overruns']} overruns, tick p50 "
+             f"{l['tick_ms_median'] or 0:.2f} ms, p99 {l['tick_ms_p99'] or 0:.2f} ms",
+             f"  perception: depth error median {report['perception']['depth_rel_error_median']}, "
+             f"flow points median {report['perception']['flow_points_median']}",
+             f"  user: {u['speed_mps_mean']} m/s, cane upper {u['cane_upper_s']} s, lower {u['cane_lower_s']} s, "
+             f"released {u['grip_released_s']} s"]
+    for f in report["faults"]:
+        lines.append(f"  fault {f['kind']} at {f['injected_s']} s: detected {f['detected_s']}, stopped {f['stopped_s']}")
+    said = [e["text"] for e in report["events"] if e.get("kind") == "say"]
+    if said:
+        lines.append("  said: " + "; ".join(said[:6]) + (" ..." if len(said) > 6 else ""))
+    return "\n".join(lines)
+
+
+def run_sim(opts: SimOptions) -> dict:
+    return SimRun(opts).run()
+
+
+# ---------------------------------------------------------------- trajectory.png
+
+def draw_trajectory(world, path: Path, px_per_m: float | None = None) -> None:
+    """Top view: floor regions, walls, boxes, cylinders, people's paths, the robot's and the
+    user's paths, collisions, the success region, a legend and a scale bar."""
+    import cv2
+    g = world.geom
+    xmin, ymin, xmax, ymax = g.bounds
+    xmin, ymin, xmax, ymax = xmin + 2.0, ymin + 2.0, xmax - 2.0, ymax - 2.0   # bounds carry a 3 m margin
+    span = max(xmax - xmin, ymax - ymin, 1.0)
+    ppm = px_per_m or max(20.0, min(120.0, 900.0 / span))
+    margin, legend_w = 30, 190
+    Wpx = int((xmax - xmin) * ppm) + 2 * margin + legend_w
+    Hpx = int((ymax - ymin) * ppm) + 2 * margin + 30
+    img = np.full((Hpx, Wpx, 3), 255, np.uint8)
+
+    def P(x, y):
+        return int(round(margin + (x - xmin) * ppm)), int(round(Hpx - margin - 30 - (y - ymin) * ppm))
+
+    floor_col = {"carpet": (205, 215, 230), "tiles": (235, 235, 225), "wood": (170, 200, 225), "asphalt": (190, 190, 190),
+                 "concrete": (220, 220, 220), "grass": (190, 230, 190), "sand": (180, 225, 240), "gravel": (200, 200, 210),
+                 "mixed": (190, 215, 230)}
+    img[:] = floor_col.get(g.floor_textures[0], (245, 245, 245))
+    for r in world.sc.floor.regions:
+        cv2.rectangle(img, P(r.min_xy[0], r.max_xy[1]), P(r.max_xy[0], r.min_xy[1]), floor_col.get(r.texture, (240, 240, 240)), -1)
+    if world.sc.success is not None:
+        sc = world.sc.success
+        if sc.center is not None:
+            cv2.circle(img, P(*sc.center), int(sc.radius_m * ppm), (120, 200, 120), 2)
+        else:
+            cv2.rectangle(img, P(sc.min_xy[0], sc.max_xy[1]), P(sc.max_xy[0], sc.min_xy[1]), (120, 200, 120), 2)
+    for a, e, zb in zip(g.p0, g.edge, g.zb):
+        colour, thick = ((150, 150, 150), 1) if zb > 0.5 else ((40, 40, 40), 3)   # lintels thin
+        cv2.line(img, P(*a), P(*(a + e)), colour, thick)
+    for c, r in zip(g.cyl_center, g.cyl_radius):
+        cv2.circle(img, P(*c), max(2, int(r * ppm)), (60, 60, 60), -1)
+    # people
+    by_pid: dict[int, list] = {}
+    for t, pid, x, y in world.log_people:
+        by_pid.setdefault(pid, []).append(P(x, y))
+    for pts in by_pid.values():
+        if len(pts) > 1:
+            cv2.polylines(img, [np.array(pts, np.int32)], False, (0, 140, 255), 1)
+        cv2.circle(img, pts[-1], 3, (0, 140, 255), -1)
+    user = [P(x, y) for _, x, y, *_ in world.log_user]
+    if len(user) > 1:
+        cv2.polylines(img, [np.array(user, np.int32)], False, (0, 160, 0), 2)
+    rob = [P(x, y) for _, x, y, _, _ in world.log_robot]
+    if len(rob) > 1:
+        cv2.polylines(img, [np.array(rob, np.int32)], False, (200, 60, 0), 2)
+    sx, sy = world.sc.robot.start
+    yaw0 = math.radians(world.sc.robot.yaw_deg)
+    cv2.arrowedLine(img, P(sx, sy), P(sx + 0.6 * math.cos(yaw0), sy + 0.6 * math.sin(yaw0)), (200, 60, 0), 2, tipLength=0.3)
+    # the robot's footprint at the end
+    d = world.drive
+    c, s = math.cos(world.yaw), math.sin(world.yaw)
+    corners = [(world.x + c * x - s * y, world.y + s * x + c * y) for x, y in
+               ((d.footprint_length_m / 2, d.footprint_width_m / 2), (-d.footprint_length_m / 2, d.footprint_width_m / 2),
+                (-d.footprint_length_m / 2, -d.footprint_width_m / 2), (d.footprint_length_m / 2, -d.footprint_width_m / 2))]
+    cv2.polylines(img, [np.array([P(*q) for q in corners], np.int32)], True, (200, 60, 0), 2)
+    for col in world.collisions:
+        x, y = P(col["x"], col["y"])
+        cv2.drawMarker(img, (x, y), (0, 0, 230), cv2.MARKER_TILTED_CROSS, 16, 3)
+    # scale bar and legend
+    bar_m = 1.0 if span < 15 else 5.0
+    x0, y0 = margin, Hpx - 18
+    cv2.line(img, (x0, y0), (x0 + int(bar_m * ppm), y0), (0, 0, 0), 3)
+    cv2.putText(img, f"{bar_m:g} m", (x0 + int(bar_m * ppm) + 6, y0 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    lx = Wpx - legend_w + 10
+    items = [((200, 60, 0), "robot"), ((0, 160, 0), "user"), ((0, 140, 255), "people"), ((40, 40, 40), "walls, objects"),
+             ((120, 200, 120), "success region"), ((0, 0, 230), "collision")]
+    cv2.rectangle(img, (lx - 6, margin - 6), (Wpx - 8, margin + 22 * len(items) + 30), (255, 255, 255), -1)
+    cv2.putText(img, world.sc.name, (lx, margin + 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, (colour, text) in enumerate(items):
+        y = margin + 30 + 22 * i
+        cv2.line(img, (lx, y), (lx + 24, y), colour, 3)
+        cv2.putText(img, text, (lx + 32, y + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)

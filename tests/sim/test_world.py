@@ -1,0 +1,156 @@
+"""The world on the sim board: kinematics, collisions, the user on the cane, faults, determinism.
+The drive is commanded directly (no robot), so the answers are known."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hal.errors import DeviceDisconnected
+from tests.sim.conftest import MS, WALL_AHEAD
+
+
+def run_for(hal, seconds: float, step_ms: int = 10, each=None) -> None:
+    for _ in range(int(seconds * 1000 / step_ms)):
+        hal.clock.advance_ns(step_ms * MS)
+        if each:
+            each()
+
+
+def test_a_collision_course_without_avoidance_counts_one_collision(sim_hal, scenario_file):
+    hal, world, cfg = sim_hal(scenario_file(WALL_AHEAD))
+    hal.drive.set_velocity(0.6, 0.0)
+    run_for(hal, 8.0)
+    robot_hits = [c for c in world.collisions if c["who"] == "robot"]
+    assert len(robot_hits) == 1 and robot_hits[0]["what"] == "wall:0"
+    front = world.x + cfg.settings("drive").footprint_length_m / 2
+    assert front == pytest.approx(3.0, abs=0.01)        # stopped at the wall, not through it
+    assert world.min_clearance_m == 0.0
+    # the wheels stall against the wall: the encoders stop counting
+    e1 = hal.drive.read_encoders()
+    run_for(hal, 0.5)
+    assert hal.drive.read_encoders().left_rad == pytest.approx(e1.left_rad, abs=1e-9)
+
+
+def test_straight_and_turning_kinematics_with_quantised_encoders(sim_hal, scenario_file):
+    hal, world, cfg = sim_hal(scenario_file({**WALL_AHEAD, "walls": []}))
+    r = cfg.settings("drive").wheel_radius_m
+    hal.drive.set_velocity(0.5, 0.0)
+    run_for(hal, 2.0)
+    # motor lag and the acceleration limit cost a little of the 1.0 m an ideal drive would do
+    assert 0.9 < world.x < 1.0 and abs(world.y) < 1e-9
+    e = hal.drive.read_encoders()
+    q = 2 * math.pi / 4096
+    assert e.left_rad == pytest.approx(world.x / r, abs=2 * q)
+    assert (e.left_rad / q) == pytest.approx(round(e.left_rad / q), abs=1e-6)
+    assert e.left_rps == pytest.approx(0.5 / r, rel=0.02)
+    hal.drive.set_velocity(0.0, 1.0)
+    run_for(hal, 1.0)
+    g = hal.gyro.read()
+    assert g.yaw_rate_rps == pytest.approx(1.0, abs=0.03)     # bias and noise are small
+    assert g.accel_mps2[2] == pytest.approx(9.81, abs=0.3)
+
+
+def _cane_fraction(hal, seconds):
+    ups = lows = n = 0
+
+    def sample():
+        nonlocal ups, lows, n
+        c = hal.cane.read()
+        ups += c.upper
+        lows += c.lower
+        n += 1
+    run_for(hal, seconds, each=sample)
+    return ups / n, lows / n
+
+
+def test_the_cane_switches_follow_the_speed_difference(sim_hal, scenario_file):
+    slow_user = {**WALL_AHEAD, "walls": [], "user": {"speed_schedule": [[0, 0.5]]}}
+    hal, world, _ = sim_hal(scenario_file(slow_user, "slow"))
+    hal.drive.set_velocity(1.0, 0.0)
+    up, low = _cane_fraction(hal, 4.0)
+    assert up > 0.6 and low == 0.0           # the robot outpaces the user: the handle is pulled out
+    assert world.v_user == pytest.approx(1.0, abs=0.05)     # ... and the user is pulled along
+    fast_user = {**WALL_AHEAD, "walls": [], "user": {"speed_schedule": [[0, 1.3]]}}
+    hal, world, _ = sim_hal(scenario_file(fast_user, "fast"))
+    hal.drive.set_velocity(0.5, 0.0)
+    up, low = _cane_fraction(hal, 4.0)
+    assert low > 0.6 and up == 0.0           # the user pushes the handle in
+    hal.drive.stop()
+    run_for(hal, 3.0)
+    c = hal.cane.read()
+    assert not c.upper and not c.lower        # standing still, the handle settles in the middle
+    # the user walks the robot's path, cane length plus extension behind its handle mount
+    gap = math.hypot(world.user_xy[0] - world.x, world.user_xy[1] - world.y)
+    assert 0.2 + 0.9 < gap < 0.25 + 0.9 + 0.12 + 0.05
+
+
+def test_scripted_grip_release_and_speech(sim_hal, scenario_file):
+    data = {**WALL_AHEAD, "grip_releases": [{"at_s": 1.0, "duration_s": 1.0}],
+            "speech": [{"at_s": 0.5, "text": "Go"}]}
+    hal, world, _ = sim_hal(scenario_file(data))
+    run_for(hal, 1.2)
+    assert not hal.cane.read().grip
+    assert hal.speech_in.poll() == []      # "go" ends at 1.15 s, recognised 0.25 s later
+    run_for(hal, 0.3)
+    utts = hal.speech_in.poll()
+    assert [u.text for u in utts] == ["go"] and utts[0].t_ns == world.t0_ns + 1_150_000_000
+    run_for(hal, 0.6)
+    assert hal.cane.read().grip and hal.speech_in.poll() == []
+
+
+def test_faults_reach_the_devices(sim_hal, scenario_file):
+    faults = [{"kind": k, "at_s": 1.0, "duration_s": 1.0} for k in
+              ("camera-freeze", "encoder-stuck", "gyro-stuck", "battery-low", "gyro-disconnect")]
+    hal, world, _ = sim_hal(scenario_file({**WALL_AHEAD, "faults": faults}))
+    hal.drive.set_velocity(0.3, 0.5)
+    run_for(hal, 0.9)
+    before = hal.camera.latest()
+    run_for(hal, 0.3)
+    frozen = hal.camera.latest()
+    assert frozen.seq > before.seq and np.array_equal(frozen.gray, before.gray)
+    e0 = hal.drive.read_encoders()
+    run_for(hal, 0.2)
+    e1 = hal.drive.read_encoders()
+    assert e1.seq > e0.seq and e1.left_rad == e0.left_rad and e1.left_rps == 0.0
+    assert hal.battery.read().fraction == pytest.approx(0.05)
+    with pytest.raises(DeviceDisconnected):
+        hal.gyro.read()
+    run_for(hal, 1.0)
+    after = hal.camera.latest()
+    assert not np.array_equal(after.gray, frozen.gray)
+    assert hal.battery.read().fraction > 0.9 and hal.gyro.read() is not None
+    assert [e["fault"] for e in world.events if e["kind"] == "fault-injected"] == [f["kind"] for f in faults]
+
+
+def test_camera_disconnect_garbage_and_loop_stall(sim_hal, scenario_file):
+    faults = [{"kind": "camera-disconnect", "at_s": 1.0, "duration_s": 0.5},
+              {"kind": "camera-garbage", "at_s": 2.0, "duration_s": 0.5},
+              {"kind": "loop-stall", "at_s": 3.0, "duration_s": 0.5}]
+    hal, world, _ = sim_hal(scenario_file({**WALL_AHEAD, "faults": faults}))
+    run_for(hal, 1.1)
+    with pytest.raises(DeviceDisconnected):
+        hal.camera.latest()
+    run_for(hal, 1.0)
+    assert hal.camera.latest().gray.max() == 0
+    run_for(hal, 1.0)
+    t0 = hal.clock.now_ns()
+    hal.camera.latest()
+    assert hal.clock.now_ns() - t0 == 60 * MS     # the read blocked: the tick overruns
+
+
+def test_determinism_for_a_seed(sim_hal):
+    def trace(seed):
+        hal, world, _ = sim_hal("open-space-person", seed=seed)
+        hal.drive.set_velocity(0.4, 0.1)
+        frames = []
+        for _ in range(12):
+            run_for(hal, 0.5)
+            frames.append(hal.camera.latest().gray.copy())
+        return frames, (world.x, world.y, world.yaw), [e for e in world.events if e["kind"] == "person-appears"]
+    f1, p1, e1 = trace(3)
+    f2, p2, e2 = trace(3)
+    f3, p3, e3 = trace(4)
+    assert p1 == p2 and e1 == e2 and all(np.array_equal(a, b) for a, b in zip(f1, f2))
+    assert e1 != e3 or not all(np.array_equal(a, b) for a, b in zip(f1, f3))
