@@ -122,6 +122,9 @@ class SimClock(VirtualClock):
             return super().sleep_until_ns(t_ns)
         if self._wall0 is None:      # the wall clock is anchored at the first sleep (after start-up)
             self._wall0 = time.perf_counter_ns() - (self._now_ns - self._start_ns)
+        # Step the world and capture frames first, so the sim's own work happens while the
+        # robot sleeps, as a real camera captures while the loop waits.
+        super().sleep_until_ns(t_ns)
         while True:
             remaining = self._wall0 + (t_ns - self._start_ns) - time.perf_counter_ns()
             if remaining <= 0:
@@ -173,6 +176,18 @@ class SimCamera(_Periodic):
         self._truth: dict[int, FrameTruth] = {}
         self._fault = role == "camera"        # the camera-* faults hit the forward camera
         w.cameras[role] = self
+        # Like a real camera's capture thread, frames are made as time passes, not when the
+        # loop asks: rendering costs the sim, never the robot's tick.
+        self._captured: tuple[int, np.ndarray, np.ndarray | None, FrameTruth] | None = None
+        ctx.clock.on_advance(self._capture)
+
+    def _frame_index(self, now_ns: int) -> int:
+        return (now_ns - self.world.t0_ns - self.latency_ns) // self.period_ns
+
+    def _capture(self, now_ns: int) -> None:
+        idx = self._frame_index(now_ns)
+        if idx >= 0 and (self._captured is None or self._captured[0] != idx):
+            self._captured = (idx, *self.render_at(self.world.t0_ns + idx * self.period_ns, idx))
 
     @property
     def info(self) -> CameraInfo:
@@ -204,7 +219,7 @@ class SimCamera(_Periodic):
             if w.fault_active("loop-stall", now):
                 self.clock.stall_ns(LOOP_STALL_NS)
                 now = self._now()
-        idx = (now - w.t0_ns - self.latency_ns) // self.period_ns
+        idx = self._frame_index(now)
         if idx < 0:
             return None
         if self._fault and w.fault_active("camera-stall", now):
@@ -219,7 +234,10 @@ class SimCamera(_Periodic):
             blank = np.zeros((self._info.height, self._info.width), np.uint8)
             self._frame = Frame(t_cap, idx, blank, right_gray=blank if self.right else None)
             return self._frame
-        gray, right, truth = self.render_at(t_cap, idx)
+        if self._captured is not None and self._captured[0] == idx:
+            _, gray, right, truth = self._captured
+        else:
+            gray, right, truth = self.render_at(t_cap, idx)
         self._truth[idx] = truth
         while len(self._truth) > self.TRUTH_KEPT:
             del self._truth[next(iter(self._truth))]
