@@ -9,6 +9,12 @@
 #include <stdlib.h>
 #include <string.h>
 
+#if defined(__GNUC__) || defined(__clang__)
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define ALWAYS_INLINE inline
+#endif
+
 #define MIN_LEVEL_SIZE_PX 8
 #define MAX_STEP_Q8 256
 #define MAX_SEARCH_RADIUS 15
@@ -21,7 +27,7 @@
 
 typedef struct {
     int search_radius, patch_radius, levels, min_gradient, max_points, cell_px;
-    int refine_radius, refine_iters;
+    int refine_radius, refine_iters, grid_cell_px, coarse_refine_iters;
 } params_t;
 
 typedef struct {
@@ -39,6 +45,11 @@ static inline int64_t div_round(int64_t n, int64_t d) {
     int64_t q = ((n < 0 ? -n : n) + d / 2) / d;
     return n < 0 ? -q : q;
 }
+/* floor(a / b) for b > 0 */
+static inline int32_t floordiv(int32_t a, int32_t b) {
+    int32_t q = a / b;
+    return (a % b != 0 && a < 0) ? q - 1 : q;
+}
 static int64_t isqrt64(int64_t n) {
     int64_t x = 0, bit = (int64_t)1 << 62;
     while (bit > n) bit >>= 2;
@@ -49,45 +60,79 @@ static int64_t isqrt64(int64_t n) {
     return x;
 }
 
-/* reference.smooth_u8 */
-static void smooth_u8(const uint8_t *src, int h, int w, uint8_t *dst, int32_t *tmp) {
+/* reference.smooth_u8; tmp holds h*w uint16. Interior loops are branch-free for SIMD.
+   Whole-frame loops index with size_t: Python builds with -fwrapv, under which int
+   index arithmetic may wrap and the compiler will not vectorise. */
+static void smooth_u8(const uint8_t *restrict src, int h, int w, uint8_t *restrict dst,
+                      uint16_t *restrict tmp) {
     for (int y = 0; y < h; ++y) {
-        const uint8_t *r = src + (size_t)y * w;
-        int32_t *t = tmp + (size_t)y * w;
-        for (int x = 0; x < w; ++x)
-            t[x] = r[x > 0 ? x - 1 : 0] + 2 * r[x] + r[x + 1 < w ? x + 1 : w - 1];
+        const uint8_t *restrict r = src + (size_t)y * w;
+        uint16_t *restrict t = tmp + (size_t)y * w;
+        if (w == 1) { t[0] = (uint16_t)(4 * r[0]); continue; }
+        t[0] = (uint16_t)(3 * r[0] + r[1]);
+        for (size_t x = 1; x + 1 < (size_t)w; ++x) t[x] = (uint16_t)(r[x - 1] + 2 * r[x] + r[x + 1]);
+        t[w - 1] = (uint16_t)(r[w - 2] + 3 * r[w - 1]);
     }
     for (int y = 0; y < h; ++y) {
-        const int32_t *a = tmp + (size_t)(y > 0 ? y - 1 : 0) * w;
-        const int32_t *b = tmp + (size_t)y * w;
-        const int32_t *c = tmp + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
-        uint8_t *d = dst + (size_t)y * w;
-        for (int x = 0; x < w; ++x) d[x] = (uint8_t)((a[x] + 2 * b[x] + c[x] + 8) >> 4);
+        const uint16_t *a = tmp + (size_t)(y > 0 ? y - 1 : 0) * w;
+        const uint16_t *b = tmp + (size_t)y * w;
+        const uint16_t *c = tmp + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
+        uint8_t *restrict d = dst + (size_t)y * w;
+        for (size_t x = 0; x < (size_t)w; ++x) d[x] = (uint8_t)((uint16_t)(a[x] + 2 * b[x] + c[x] + 8) >> 4);
     }
 }
 
-/* reference.half_u8 */
-static void half_u8(const uint8_t *src, int w, uint8_t *dst, int h2, int w2) {
+/* reference.half_u8; tmp holds w uint16 */
+static void half_u8(const uint8_t *restrict src, int w, uint8_t *restrict dst, int h2, int w2,
+                    uint16_t *restrict tmp) {
     for (int y = 0; y < h2; ++y) {
-        const uint8_t *a = src + (size_t)(2 * y) * w, *b = a + w;
-        uint8_t *d = dst + (size_t)y * w2;
-        for (int x = 0; x < w2; ++x)
-            d[x] = (uint8_t)((a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1] + 2) >> 2);
+        const uint8_t *restrict a = src + (size_t)(2 * y) * w, *restrict b = a + w;
+        uint8_t *restrict d = dst + (size_t)y * w2;
+        for (size_t x = 0; x < 2 * (size_t)w2; ++x) tmp[x] = (uint16_t)(a[x] + b[x]);  /* vertical pairs */
+        /* size_t index: under Python's -fwrapv an int 2*x could wrap, which blocks SIMD */
+        for (size_t x = 0; x < (size_t)w2; ++x) d[x] = (uint8_t)((tmp[2 * x] + tmp[2 * x + 1] + 2) >> 2);
     }
 }
 
 /* reference.gradients */
-static void gradients(const uint8_t *s, int h, int w, int16_t *ex, int16_t *ey) {
+static void gradients(const uint8_t *restrict s, int h, int w, int16_t *restrict ex,
+                      int16_t *restrict ey) {
     for (int y = 0; y < h; ++y) {
         const uint8_t *r = s + (size_t)y * w;
         const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w;
         const uint8_t *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
-        int16_t *gx = ex + (size_t)y * w, *gy = ey + (size_t)y * w;
-        for (int x = 0; x < w; ++x) {
-            gx[x] = (int16_t)(r[x + 1 < w ? x + 1 : w - 1] - r[x > 0 ? x - 1 : 0]);
-            gy[x] = (int16_t)(dn[x] - up[x]);
-        }
+        int16_t *restrict gx = ex + (size_t)y * w, *restrict gy = ey + (size_t)y * w;
+        for (size_t x = 0; x < (size_t)w; ++x) gy[x] = (int16_t)(dn[x] - up[x]);
+        if (w == 1) { gx[0] = 0; continue; }
+        gx[0] = (int16_t)(r[1] - r[0]);
+        for (size_t x = 1; x + 1 < (size_t)w; ++x) gx[x] = (int16_t)(r[x + 1] - r[x - 1]);
+        gx[w - 1] = (int16_t)(r[w - 1] - r[w - 2]);
     }
+}
+
+/* |Ex| + |Ey| (<= 510), the strength used to pick pixels */
+static void magnitude(const int16_t *restrict ex, const int16_t *restrict ey, size_t n,
+                      int16_t *restrict mag) {
+    for (size_t i = 0; i < n; ++i) {
+        int16_t a = ex[i], b = ey[i];
+        mag[i] = (int16_t)((a < 0 ? -a : a) + (b < 0 ? -b : b));
+    }
+}
+
+/* strongest pixel of [x0,x1) x [y0,y1), first in raster order; returns its strength */
+static int cell_argmax(const int16_t *mag, int w, int x0, int x1, int y0, int y1, int *bx, int *by) {
+    int16_t best = -1;
+    for (int y = y0; y < y1; ++y) {  /* pass 1: branch-free maximum */
+        const int16_t *m = mag + (size_t)y * w;
+        for (size_t x = (size_t)x0; x < (size_t)x1; ++x) best = m[x] > best ? m[x] : best;
+    }
+    for (int y = y0; y < y1; ++y) {  /* pass 2: where it first occurs */
+        const int16_t *m = mag + (size_t)y * w;
+        for (int x = x0; x < x1; ++x)
+            if (m[x] == best) { *bx = x; *by = y; return best; }
+    }
+    *bx = x0; *by = y0;
+    return best;
 }
 
 static int levels_used(int h, int w, int levels) {
@@ -97,7 +142,7 @@ static int levels_used(int h, int w, int levels) {
 }
 
 /* reference.select_points; returns the count, writes x, y in cell order */
-static int select_points(const int16_t *ex, const int16_t *ey, int h, int w, const params_t *p,
+static int select_points(const int16_t *mag, int h, int w, const params_t *p,
                          int margin, int32_t *xs, int32_t *ys, int cap) {
     int ih = h - 2 * margin, iw = w - 2 * margin;
     if (ih <= 0 || iw <= 0) return 0;
@@ -116,18 +161,11 @@ static int select_points(const int16_t *ex, const int16_t *ey, int h, int w, con
     memset(hist, 0, sizeof hist);
     for (int cy = 0; cy < ny; ++cy) {
         for (int cx = 0; cx < nx; ++cx) {
-            int best = -1, bxx = 0, byy = 0;
-            int y1 = clampi((cy + 1) * cell, 0, ih), x1 = clampi((cx + 1) * cell, 0, iw);
-            for (int yy = cy * cell; yy < y1; ++yy) {
-                const int16_t *gx = ex + (size_t)(yy + margin) * w + margin;
-                const int16_t *gy = ey + (size_t)(yy + margin) * w + margin;
-                for (int xx = cx * cell; xx < x1; ++xx) {
-                    int m = absi(gx[xx]) + absi(gy[xx]);
-                    if (m > best) { best = m; bxx = xx; byy = yy; }
-                }
-            }
+            int bxx, byy;
+            int y1 = clampi((cy + 1) * cell, 0, ih) + margin, x1 = clampi((cx + 1) * cell, 0, iw) + margin;
+            int best = cell_argmax(mag, w, cx * cell + margin, x1, cy * cell + margin, y1, &bxx, &byy);
             if (best >= p->min_gradient) {
-                bx[n] = bxx + margin; by[n] = byy + margin; bm[n] = (int16_t)best;
+                bx[n] = bxx; by[n] = byy; bm[n] = (int16_t)best;
                 hist[best]++;
                 ++n;
             }
@@ -155,6 +193,16 @@ static int32_t patch_cost(const level_t *L, int cx, int cy, int pr,
     int w = L->w, h = L->h, side = 2 * pr + 1;
     int32_t acc = 0;
     if (cx - pr >= 0 && cx + pr < w && cy - pr >= 0 && cy + pr < h) {
+        if (side == 3) {  /* the default patch, unrolled */
+            for (int j = 0; j < 3; ++j) {
+                const int16_t *gx = L->ex1 + (size_t)(cy - 1 + j) * w + (cx - 1);
+                const int16_t *gy = L->ey1 + (size_t)(cy - 1 + j) * w + (cx - 1);
+                int32_t d0 = f0x[3 * j] - gx[0], d1 = f0x[3 * j + 1] - gx[1], d2 = f0x[3 * j + 2] - gx[2];
+                int32_t e0 = f0y[3 * j] - gy[0], e1 = f0y[3 * j + 1] - gy[1], e2 = f0y[3 * j + 2] - gy[2];
+                acc += d0 * d0 + d1 * d1 + d2 * d2 + e0 * e0 + e1 * e1 + e2 * e2;
+            }
+            return acc;
+        }
         for (int j = 0; j < side; ++j) {
             const int16_t *gx = L->ex1 + (size_t)(cy - pr + j) * w + (cx - pr);
             const int16_t *gy = L->ey1 + (size_t)(cy - pr + j) * w + (cx - pr);
@@ -180,61 +228,94 @@ static int32_t patch_cost(const level_t *L, int cx, int cy, int pr,
 /* reference.parabola_q8 */
 static int32_t parabola_q8(int64_t cm, int64_t c0, int64_t cp) {
     int64_t den = cm - 2 * c0 + cp;
-    if (den <= 0) return 0;
+    if (den <= 0 || c0 == 0) return 0;
     int64_t off = div_round(128 * (cm - cp), den);
     return (int32_t)(off < -128 ? -128 : (off > 128 ? 128 : off));
 }
 
 typedef struct { int64_t det, trace, resid; } refine_out_t;
 
+/* Interior window of reference.refine: sums of gx e, gy e (int32: <= 225 * 255 * 4080)
+   and e^2 (int64) with e the Q4 residual of the bilinear sample. */
+static ALWAYS_INLINE void lk_window(
+    const uint8_t *base, int w, const int side, const int32_t *t, const int32_t *gx,
+    const int32_t *gy, int32_t w00, int32_t w01, int32_t w10, int32_t w11, int32_t *acc,
+    int64_t *resid) {
+    int32_t bx = 0, by = 0;
+    int64_t r = 0;
+    for (int j = 0; j < side; ++j) {
+        const uint8_t *ra = base + (size_t)j * w, *rb = ra + w;
+        const int32_t *tk = t + j * side, *gxk = gx + j * side, *gyk = gy + j * side;
+        int32_t sr = 0;  /* one row: <= 15 * 4080^2 fits int32 */
+        for (size_t i = 0; i < (size_t)side; ++i) {
+            int32_t j16 = ra[i] * w00 + ra[i + 1] * w01 + rb[i] * w10 + rb[i + 1] * w11;
+            int32_t e = ((j16 + 2048) >> 12) - tk[i];
+            bx += gxk[i] * e; by += gyk[i] * e; sr += e * e;
+        }
+        r += sr;
+    }
+    acc[0] = bx; acc[1] = by; *resid = r;
+}
+
 /* reference.refine */
 static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int r, int iters,
                    refine_out_t *ro) {
     int w = L->w, h = L->h, side = 2 * r + 1, wn = side * side;
     int32_t t[WIN_MAX], gx[WIN_MAX], gy[WIN_MAX];
-    int64_t a11 = 0, a12 = 0, a22 = 0;
-    for (int j = 0; j < side; ++j) {
-        int yy = clampi(y - r + j, 0, h - 1);
-        for (int i = 0; i < side; ++i) {
-            size_t o = (size_t)yy * w + clampi(x - r + i, 0, w - 1);
-            int k = j * side + i;
-            t[k] = (int32_t)L->s0[o] << 4;
-            gx[k] = L->ex0[o]; gy[k] = L->ey0[o];
-            a11 += gx[k] * gx[k]; a12 += gx[k] * gy[k]; a22 += gy[k] * gy[k];
+    int32_t s11 = 0, s12 = 0, s22 = 0;  /* <= 225 * 255^2: fits int32 */
+    if (x - r >= 0 && x + r < w && y - r >= 0 && y + r < h) {
+        for (int j = 0; j < side; ++j) {
+            size_t o = (size_t)(y - r + j) * w + (x - r);
+            const uint8_t *sr = L->s0 + o;
+            const int16_t *er = L->ex0 + o, *fr = L->ey0 + o;
+            int32_t *tk = t + j * side, *gxk = gx + j * side, *gyk = gy + j * side;
+            for (int i = 0; i < side; ++i) {
+                tk[i] = (int32_t)sr[i] << 4; gxk[i] = er[i]; gyk[i] = fr[i];
+                s11 += gxk[i] * gxk[i]; s12 += gxk[i] * gyk[i]; s22 += gyk[i] * gyk[i];
+            }
+        }
+    } else {
+        for (int j = 0; j < side; ++j) {
+            int yy = clampi(y - r + j, 0, h - 1);
+            for (int i = 0; i < side; ++i) {
+                size_t o = (size_t)yy * w + clampi(x - r + i, 0, w - 1);
+                int k = j * side + i;
+                t[k] = (int32_t)L->s0[o] << 4;
+                gx[k] = L->ex0[o]; gy[k] = L->ey0[o];
+                s11 += gx[k] * gx[k]; s12 += gx[k] * gy[k]; s22 += gy[k] * gy[k];
+            }
         }
     }
+    int64_t a11 = s11, a12 = s12, a22 = s22;
     int64_t det = a11 * a22 - a12 * a12, resid = 0;
     int n_eval = iters > 1 ? iters : 1;
     for (int it = 0; it < n_eval; ++it) {
         int32_t ix = floor_div256(*du), iy = floor_div256(*dv);
         int32_t fx = *du - ix * 256, fy = *dv - iy * 256;
-        int32_t w00 = (256 - fx), w01 = fx;
+        /* w_ab = Q16 weight of S1[y+a][x+b]; equal to interpolating x then y exactly */
+        int32_t w00 = (256 - fx) * (256 - fy), w01 = fx * (256 - fy);
+        int32_t w10 = (256 - fx) * fy, w11 = fx * fy;
         int64_t bx = 0, by = 0;
         resid = 0;
         int x0 = x - r + ix, y0 = y - r + iy;
         if (x0 >= 0 && x0 + side < w && y0 >= 0 && y0 + side < h) {
-            for (int j = 0; j < side; ++j) {
-                const uint8_t *ra = L->s1 + (size_t)(y0 + j) * w + x0, *rb = ra + w;
-                const int32_t *tk = t + j * side, *gxk = gx + j * side, *gyk = gy + j * side;
-                int32_t sbx = 0, sby = 0; int64_t sr = 0;
-                for (int i = 0; i < side; ++i) {
-                    int32_t top = ra[i] * w00 + ra[i + 1] * w01;
-                    int32_t bot = rb[i] * w00 + rb[i + 1] * w01;
-                    int32_t e = ((top * (256 - fy) + bot * fy + 2048) >> 12) - tk[i];
-                    sbx += gxk[i] * e; sby += gyk[i] * e; sr += e * e;
-                }
-                bx += sbx; by += sby; resid += sr;
-            }
+            const uint8_t *base = L->s1 + (size_t)y0 * w + x0;
+            int32_t acc[3];
+            /* constant sides let the compiler unroll and vectorise the default windows */
+            if (side == 9) lk_window(base, w, 9, t, gx, gy, w00, w01, w10, w11, acc, &resid);
+            else if (side == 7) lk_window(base, w, 7, t, gx, gy, w00, w01, w10, w11, acc, &resid);
+            else lk_window(base, w, side, t, gx, gy, w00, w01, w10, w11, acc, &resid);
+            bx = acc[0]; by = acc[1];
         } else {
             for (int j = 0; j < side; ++j) {
                 int ya = clampi(y0 + j, 0, h - 1), yb = clampi(y0 + j + 1, 0, h - 1);
                 for (int i = 0; i < side; ++i) {
                     int xa = clampi(x0 + i, 0, w - 1), xb = clampi(x0 + i + 1, 0, w - 1);
                     const uint8_t *s1 = L->s1;
-                    int32_t top = s1[(size_t)ya * w + xa] * w00 + s1[(size_t)ya * w + xb] * w01;
-                    int32_t bot = s1[(size_t)yb * w + xa] * w00 + s1[(size_t)yb * w + xb] * w01;
+                    int32_t j16 = s1[(size_t)ya * w + xa] * w00 + s1[(size_t)ya * w + xb] * w01
+                                + s1[(size_t)yb * w + xa] * w10 + s1[(size_t)yb * w + xb] * w11;
                     int k = j * side + i;
-                    int32_t e = ((top * (256 - fy) + bot * fy + 2048) >> 12) - t[k];
+                    int32_t e = ((j16 + 2048) >> 12) - t[k];
                     bx += gx[k] * e; by += gy[k] * e; resid += (int64_t)e * e;
                 }
             }
@@ -251,8 +332,8 @@ static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int
 }
 
 /* One level of reference.track for one point: candidates (eq. 4), best, parabola, refine. */
-static void track_level(const level_t *L, int x, int y, const params_t *p, int32_t *du,
-                        int32_t *dv, int *n_cand, int *n_eval, refine_out_t *ro) {
+static void track_level(const level_t *L, int x, int y, const params_t *p, int iters,
+                        int32_t *du, int32_t *dv, int *n_cand, int *n_eval, refine_out_t *ro) {
     const int n = p->search_radius, ge = 2 * n + 3, pr = p->patch_radius, side = 2 * pr + 1;
     const int w = L->w, h = L->h;
     int32_t iu0 = floor_div256(*du + 128), iv0 = floor_div256(*dv + 128);
@@ -262,27 +343,24 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int32
                       - (int32_t)L->s0[o0]);
     uint8_t mask[GE_MAX * GE_MAX];
     memset(mask, 0, (size_t)ge * ge);
-    /* rows: c(u) = fx*u + base along u; columns: c(v) = fy*v + base along v */
+    /* rows: c(u) = fx*u + base along u; columns: c(v) = fy*v + base along v. The sign of
+       a linear c changes at most once; its place m (first index with c(m), c(m-1) of
+       different sign) comes from one floor division instead of a scan. */
+    int count = 0;
     for (int pass = 0; pass < 2; ++pass) {
         int32_t slope = pass == 0 ? fx : fy, cross = pass == 0 ? fy : fx;
+        if (slope == 0) continue;
         for (int l = -n; l <= n; ++l) {
             int32_t base = cross * l + et;
-            int32_t cprev = slope * (-n - 1) + base;
-            for (int m = -n; m <= n + 1; ++m) {
-                int32_t cm = slope * m + base;
-                if ((cprev >= 0) != (cm >= 0)) {
-                    int pick = clampi(absi(cm) <= absi(cprev) ? m : m - 1, -n, n);
-                    if (pass == 0) mask[(l + n + 1) * ge + pick + n + 1] = 1;
-                    else mask[(pick + n + 1) * ge + l + n + 1] = 1;
-                    break;
-                }
-                cprev = cm;
-            }
+            int32_t m = slope > 0 ? -floordiv(base, slope) : floordiv(base, -slope) + 1;
+            if (m < -n || m > n + 1) continue;
+            int32_t cm = slope * m + base, cp = cm - slope;
+            int pick = clampi(absi(cm) <= absi(cp) ? m : m - 1, -n, n);
+            int k = pass == 0 ? (l + n + 1) * ge + pick + n + 1 : (pick + n + 1) * ge + l + n + 1;
+            count += !mask[k];
+            mask[k] = 1;
         }
     }
-    int count = 0;
-    for (int v = 1; v <= 2 * n + 1; ++v)
-        for (int u = 1; u <= 2 * n + 1; ++u) count += mask[v * ge + u];
     if (count == 0) {
         int bestc = -1, bi = 0;
         for (int v = -n; v <= n; ++v)
@@ -324,7 +402,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int32
     *n_cand = count; *n_eval = count + extra;
     *du = (iu0 + bu - 1 - n) * 256 + offu;
     *dv = (iv0 + bv - 1 - n) * 256 + offv;
-    refine(L, x, y, du, dv, p->refine_radius, p->refine_iters, ro);
+    refine(L, x, y, du, dv, p->refine_radius, iters, ro);
 }
 
 /* reference.quality_of */
@@ -336,6 +414,22 @@ static int32_t quality_of(const refine_out_t *ro, int r) {
 
 typedef struct { int32_t *x, *y, *u, *v, *q, *cand, *eval; } outs_t;
 
+/* reference.median3x3: 3x3 median with replicated border */
+static void median3x3(const int32_t *a, int h, int w, int32_t *out) {
+    for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+            int32_t s[9]; int n = 0;
+            for (int j = -1; j <= 1; ++j)
+                for (int i = -1; i <= 1; ++i) s[n++] = a[clampi(y + j, 0, h - 1) * w + clampi(x + i, 0, w - 1)];
+            for (int i = 1; i < 9; ++i) {  /* insertion sort of 9 */
+                int32_t t = s[i]; int j = i - 1;
+                while (j >= 0 && s[j] > t) { s[j + 1] = s[j]; --j; }
+                s[j + 1] = t;
+            }
+            out[y * w + x] = s[4];
+        }
+}
+
 /* reference.compute; returns the number of points or -1 on allocation failure */
 static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
                         const params_t *p, const int32_t *pts, int npts, int cap, outs_t *o) {
@@ -345,11 +439,12 @@ static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
     for (int k = 0; k < nl; ++k) total += (size_t)(h >> k) * (w >> k);
     /* per level: s0, s1 (u8) and ex0, ey0, ex1, ey1 (i16); plus one i32 scratch and a half */
     uint8_t *u8buf = malloc(2 * total + (size_t)h * w);
-    int16_t *i16buf = malloc(4 * total * sizeof(int16_t));
-    int32_t *tmp = malloc((size_t)h * w * sizeof(int32_t));
+    int16_t *i16buf = malloc(5 * total * sizeof(int16_t));
+    uint16_t *tmp = malloc((size_t)h * w * sizeof(uint16_t));
     if (!u8buf || !i16buf || !tmp) { free(u8buf); free(i16buf); free(tmp); return -1; }
     uint8_t *half = u8buf + 2 * total;
-    size_t off = 0;
+    int16_t *mag = i16buf + 4 * total;  /* strength of prev at every level */
+    size_t off = 0, lvoff[MAX_LEVELS];
     for (int k = 0; k < nl; ++k) {
         int hk = h >> k, wk = w >> k;
         size_t sz = (size_t)hk * wk;
@@ -361,13 +456,15 @@ static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
             smooth_u8(prev, hk, wk, L->s0, tmp);
             smooth_u8(curr, hk, wk, L->s1, tmp);
         } else {
-            half_u8(lv[k - 1].s0, lv[k - 1].w, half, hk, wk);
+            half_u8(lv[k - 1].s0, lv[k - 1].w, half, hk, wk, tmp);
             smooth_u8(half, hk, wk, L->s0, tmp);
-            half_u8(lv[k - 1].s1, lv[k - 1].w, half, hk, wk);
+            half_u8(lv[k - 1].s1, lv[k - 1].w, half, hk, wk, tmp);
             smooth_u8(half, hk, wk, L->s1, tmp);
         }
         gradients(L->s0, hk, wk, L->ex0, L->ey0);
         gradients(L->s1, hk, wk, L->ex1, L->ey1);
+        magnitude(L->ex0, L->ey0, sz, mag + off);
+        lvoff[k] = off;
         off += sz;
     }
     int np;
@@ -376,24 +473,59 @@ static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
         for (int i = 0; i < np; ++i) { o->x[i] = pts[2 * i]; o->y[i] = pts[2 * i + 1]; }
     } else {
         int margin = (p->patch_radius > p->refine_radius ? p->patch_radius : p->refine_radius) + 1;
-        np = select_points(lv[0].ex0, lv[0].ey0, h, w, p, margin, o->x, o->y, cap);
+        np = select_points(mag, h, w, p, margin, o->x, o->y, cap);
         if (np < 0) { free(u8buf); free(i16buf); free(tmp); return -1; }
+    }
+    /* coarse levels: one point per grid cell, median-filtered (reference.track) */
+    int G = p->grid_cell_px, gny = 0, gnx = 0;
+    if (G <= 0) {  /* reference.grid_cell_size_px */
+        int q = p->max_points / 4;
+        int64_t c = isqrt64(((int64_t)(h >> 1) * (w >> 1)) / (q > 1 ? q : 1));
+        G = c < 4 ? 4 : (int)c;
+    }
+    int32_t *grid_u = NULL, *grid_v = NULL;
+    int coarse_iters = p->refine_iters < p->coarse_refine_iters ? p->refine_iters : p->coarse_refine_iters;
+    for (int k = nl - 1; k >= 1; --k) {
+        const level_t *L = &lv[k];
+        int ny = (L->h + G - 1) / G, nx = (L->w + G - 1) / G, nc = ny * nx;
+        int32_t *u = malloc((size_t)nc * 4 * sizeof(int32_t));
+        if (!u) { free(grid_u); free(u8buf); free(i16buf); free(tmp); return -1; }
+        int32_t *v = u + nc, *mu = u + 2 * nc, *mv = u + 3 * nc;
+        for (int cy = 0; cy < ny; ++cy)
+            for (int cx = 0; cx < nx; ++cx) {
+                int bx, by;
+                cell_argmax(mag + lvoff[k], L->w, cx * G, clampi((cx + 1) * G, 0, L->w), cy * G,
+                            clampi((cy + 1) * G, 0, L->h), &bx, &by);
+                int32_t du = 0, dv = 0;
+                if (grid_u) {
+                    int py = clampi((by >> 1) / G, 0, gny - 1), px = clampi((bx >> 1) / G, 0, gnx - 1);
+                    du = 2 * grid_u[py * gnx + px]; dv = 2 * grid_v[py * gnx + px];
+                }
+                int nc_, ne_; refine_out_t ro;
+                track_level(L, bx, by, p, coarse_iters, &du, &dv, &nc_, &ne_, &ro);
+                u[cy * nx + cx] = du; v[cy * nx + cx] = dv;
+            }
+        median3x3(u, ny, nx, mu);
+        median3x3(v, ny, nx, mv);
+        free(grid_u);
+        /* keep the filtered grid: move it to the front of the block */
+        memmove(u, mu, (size_t)nc * sizeof(int32_t));
+        memmove(u + nc, mv, (size_t)nc * sizeof(int32_t));
+        grid_u = u; grid_v = u + nc; gny = ny; gnx = nx;
     }
     for (int i = 0; i < np; ++i) {
         int32_t du = 0, dv = 0;
         int nc = 0, ne = 0;
         refine_out_t ro = {0, 0, 0};
-        for (int k = nl - 1; k >= 0; --k) {
-            const level_t *L = &lv[k];
-            int xk = o->x[i] >> k, yk = o->y[i] >> k;
-            if (xk > L->w - 1) xk = L->w - 1;
-            if (yk > L->h - 1) yk = L->h - 1;
-            track_level(L, xk, yk, p, &du, &dv, &nc, &ne, &ro);
-            if (k > 0) { du *= 2; dv *= 2; }
+        if (grid_u) {
+            int py = clampi((o->y[i] >> 1) / G, 0, gny - 1), px = clampi((o->x[i] >> 1) / G, 0, gnx - 1);
+            du = 2 * grid_u[py * gnx + px]; dv = 2 * grid_v[py * gnx + px];
         }
+        track_level(&lv[0], o->x[i], o->y[i], p, p->refine_iters, &du, &dv, &nc, &ne, &ro);
         o->u[i] = du; o->v[i] = dv; o->q[i] = quality_of(&ro, p->refine_radius);
         o->cand[i] = nc; o->eval[i] = ne;
     }
+    free(grid_u);
     free(u8buf); free(i16buf); free(tmp);
     return np;
 }
@@ -402,7 +534,7 @@ static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
 static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, int R, int pr,
                       const int32_t *pts, int np, int32_t *ou, int32_t *ov) {
     uint8_t *s = malloc(2 * (size_t)h * w);
-    int32_t *tmp = malloc((size_t)h * w * sizeof(int32_t));
+    uint16_t *tmp = malloc((size_t)h * w * sizeof(uint16_t));
     int ge = 2 * R + 3, side = 2 * pr + 1;
     int32_t *cost = malloc((size_t)ge * ge * sizeof(int32_t));
     if (!s || !tmp || !cost) { free(s); free(tmp); free(cost); return -1; }
@@ -459,9 +591,9 @@ static PyObject *py_compute(PyObject *self, PyObject *args) {
     int h, w;
     params_t p;
     PyObject *pts_obj;
-    if (!PyArg_ParseTuple(args, "y*y*ii(iiiiiiii)Ow*w*w*w*w*w*w*", &prev, &curr, &h, &w,
+    if (!PyArg_ParseTuple(args, "y*y*ii(iiiiiiiiii)Ow*w*w*w*w*w*w*", &prev, &curr, &h, &w,
                           &p.search_radius, &p.patch_radius, &p.levels, &p.min_gradient,
-                          &p.max_points, &p.cell_px, &p.refine_radius, &p.refine_iters,
+                          &p.max_points, &p.cell_px, &p.refine_radius, &p.refine_iters, &p.grid_cell_px, &p.coarse_refine_iters,
                           &pts_obj, &bx, &by, &bu, &bv, &bq, &bc, &be))
         return NULL;
     PyObject *res = NULL;
@@ -475,7 +607,8 @@ static PyObject *py_compute(PyObject *self, PyObject *args) {
         if (p.search_radius < 1 || p.search_radius > MAX_SEARCH_RADIUS || p.patch_radius < 0 ||
             p.patch_radius > MAX_PATCH_RADIUS || p.refine_radius < 1 ||
             p.refine_radius > MAX_REFINE_RADIUS || p.levels < 1 || p.levels > MAX_LEVELS ||
-            p.max_points < 1 || h < 1 || w < 1 || p.refine_iters < 0) {
+            p.max_points < 1 || h < 1 || w < 1 || p.refine_iters < 0 || p.grid_cell_px < 0 ||
+            p.coarse_refine_iters < 0) {
             PyErr_SetString(PyExc_ValueError, "parameters out of range");
             goto done;
         }
@@ -484,6 +617,15 @@ static PyObject *py_compute(PyObject *self, PyObject *args) {
             !check_len(&bv, need, "v") || !check_len(&bq, need, "quality") ||
             !check_len(&bc, need, "candidates") || !check_len(&be, need, "evaluations"))
             goto done;
+        if (have_pts) {  /* the kernel indexes the frames with these: check them here too */
+            const int32_t *q = bp.buf;
+            for (int i = 0; i < npts; ++i)
+                if (q[2 * i] < 0 || q[2 * i] >= w || q[2 * i + 1] < 0 || q[2 * i + 1] >= h) {
+                    PyErr_Format(PyExc_ValueError, "point %d (%d, %d) outside the %dx%d frame",
+                                 i, q[2 * i], q[2 * i + 1], w, h);
+                    goto done;
+                }
+        }
         outs_t o = {bx.buf, by.buf, bu.buf, bv.buf, bq.buf, bc.buf, be.buf};
         int n;
         Py_BEGIN_ALLOW_THREADS
@@ -506,7 +648,16 @@ static PyObject *py_fullsearch(PyObject *self, PyObject *args) {
         return NULL;
     PyObject *res = NULL;
     int np = (int)(bp.len / 8);
-    if (R < 0 || R > 64 || pr < 0 || pr > MAX_PATCH_RADIUS || h < 1 || w < 1) {
+    const int32_t *q = bp.buf;
+    for (int i = 0; i < np; ++i)
+        if (q[2 * i] < 0 || q[2 * i] >= w || q[2 * i + 1] < 0 || q[2 * i + 1] >= h) {
+            PyErr_SetString(PyExc_ValueError, "a point lies outside the frame");
+            np = -1;
+            break;
+        }
+    if (np < 0) {
+        /* error set above */
+    } else if (R < 0 || R > 64 || pr < 0 || pr > MAX_PATCH_RADIUS || h < 1 || w < 1) {
         PyErr_SetString(PyExc_ValueError, "parameters out of range");
     } else if (check_len(&prev, (Py_ssize_t)h * w, "prev") && check_len(&curr, (Py_ssize_t)h * w, "curr") &&
                check_len(&bu, (Py_ssize_t)np * 4, "u") && check_len(&bv, (Py_ssize_t)np * 4, "v")) {

@@ -187,10 +187,11 @@ def parabola_q8(cm: np.ndarray, c0: np.ndarray, cp: np.ndarray) -> np.ndarray:
     """Eq. 5 in Q8: vertex of the parabola through (-1, cm), (0, c0), (1, cp).
 
     offset = (cm - cp) / (2 (cm - 2 c0 + cp)), rounded, clamped to +-1/2 px; 0 if the
-    parabola does not open upwards.
+    parabola does not open upwards, or if c0 == 0: a cost >= 0 that is 0 is an exact
+    match, and the parabola's vertex would sit below it.
     """
     den = cm - 2 * c0 + cp
-    ok = den > 0
+    ok = (den > 0) & (c0 != 0)
     off = div_round(128 * (cm - cp), np.where(ok, den, 1))
     return np.where(ok, np.clip(off, -128, 128), 0)
 
@@ -252,58 +253,111 @@ def quality_of(det, trace, resid, radius):
     return (strength // (1 + resid // (win * 256))).astype(np.int32)
 
 
-def track(prev: np.ndarray, curr: np.ndarray, xs: np.ndarray, ys: np.ndarray, p) -> dict:
-    """Coarse-to-fine: at each level, candidates (eq. 4), best cost, parabola (eq. 5),
-    Gauss-Newton refinement; the displacement doubles on the way down."""
-    h, w = prev.shape
-    nl = levels_used(h, w, p.levels)
-    s0s, s1s = pyramid(prev, nl), pyramid(curr, nl)
+def grid_points(ex: np.ndarray, ey: np.ndarray, cell: int):
+    """The strongest |Ex|+|Ey| pixel of each cell (first in raster order), no threshold.
+    Returns x, y (int64, cell order) and the grid shape (ny, nx)."""
+    h, w = ex.shape
+    ny, nx = -(-h // cell), -(-w // cell)
+    mag = np.abs(ex.astype(np.int32)) + np.abs(ey.astype(np.int32))
+    padded = np.full((ny * cell, nx * cell), -1, np.int32)
+    padded[:h, :w] = mag
+    blocks = padded.reshape(ny, cell, nx, cell).transpose(0, 2, 1, 3).reshape(ny * nx, -1)
+    idx = np.argmax(blocks, axis=1)
+    cells = np.arange(ny * nx)
+    ys = (cells // nx) * cell + idx // cell
+    xs = (cells % nx) * cell + idx % cell
+    return xs.astype(np.int64), ys.astype(np.int64), ny, nx
+
+
+def median3x3(a: np.ndarray) -> np.ndarray:
+    """Median of each 3x3 neighbourhood (replicated border): removes outlier vectors."""
+    p = np.pad(a, 1, mode="edge")
+    h, w = a.shape
+    stack = np.stack([p[j : j + h, i : i + w] for j in range(3) for i in range(3)])
+    return np.sort(stack, axis=0)[4]
+
+
+def predict(grid_u, grid_v, cell, xs, ys):
+    """Prediction (Q8, at the finer level) for points of the finer level: twice the
+    vector of the coarser cell that holds the point."""
+    ny, nx = grid_u.shape
+    cy = np.minimum((ys >> 1) // cell, ny - 1)
+    cx = np.minimum((xs >> 1) // cell, nx - 1)
+    return 2 * grid_u[cy, cx], 2 * grid_v[cy, cx]
+
+
+def track_level(s0, s1, xs, ys, du, dv, p, finest: bool):
+    """One level for points xs, ys (this level's px) from predictions du, dv (Q8):
+    candidates (eq. 4), best cost, parabola (eq. 5), Gauss-Newton refinement."""
     n = p.search_radius
     g = 2 * n + 1
     npts = xs.size
-    du = np.zeros(npts, np.int64)
-    dv = np.zeros(npts, np.int64)
-    cand = np.zeros(npts, np.int32)
-    evals = np.zeros(npts, np.int32)
-    det = trace = resid = np.zeros(npts, np.int64)
+    ex0, ey0 = gradients(s0)
+    ex1, ey1 = gradients(s1)
+    iu0, iv0 = (du + 128) >> 8, (dv + 128) >> 8
+    et = 2 * (_gather(s1, ys + iv0, xs + iu0) - _gather(s0, ys, xs))
+    mask = candidate_mask(ex0[ys, xs], ey0[ys, xs], et, n)
+    cost = feature_costs(ex0, ey0, ex1, ey1, xs, ys, iu0, iv0, n, p.patch_radius)
+    inner = np.where(mask, cost[:, 1:-1, 1:-1], _NOT_CANDIDATE).reshape(npts, -1)
+    best = inner.argmin(axis=1)
+    bv, bu = best // g + 1, best % g + 1              # extended-grid indices
+    pi = np.arange(npts)
+    c0 = cost[pi, bv, bu]
+    offu = parabola_q8(cost[pi, bv, bu - 1], c0, cost[pi, bv, bu + 1])
+    offv = parabola_q8(cost[pi, bv - 1, bu], c0, cost[pi, bv + 1, bu])
+    cand = mask.sum(axis=(1, 2)).astype(np.int32)
+    padded = np.zeros((npts, g + 2, g + 2), bool)
+    padded[:, 1:-1, 1:-1] = mask
+    evals = cand.copy()
+    for dvv, duu in ((0, -1), (0, 1), (-1, 0), (1, 0)):
+        evals += ~padded[pi, bv + dvv, bu + duu]
+    du = (iu0 + bu - 1 - n) * 256 + offu
+    dv = (iv0 + bv - 1 - n) * 256 + offv
+    iters = p.refine_iters if finest else min(p.refine_iters, p.coarse_refine_iters)
+    du, dv, det, trace, resid = refine(s0, s1, ex0, ey0, xs, ys, du, dv, p.refine_radius, iters)
+    return du, dv, cand, evals, quality_of(det, trace, resid, p.refine_radius)
+
+
+def grid_cell_size_px(h: int, w: int, max_points: int, grid_cell_px: int) -> int:
+    """Cell of the coarse grids (their own px). Auto (0): about max_points / 4 cells at
+    level 1, so the coarse work stays a fixed share of the frame's cost at any size."""
+    if grid_cell_px > 0:
+        return grid_cell_px
+    return max(4, math.isqrt(((h >> 1) * (w >> 1)) // max(1, max_points // 4)))
+
+
+def track(prev: np.ndarray, curr: np.ndarray, xs: np.ndarray, ys: np.ndarray, p) -> dict:
+    """Coarse-to-fine. Each coarse level tracks one pixel per grid cell (the strongest)
+    from the coarser level's prediction, then median-filters the grid of vectors; the
+    finest level tracks the requested points from that prediction."""
+    if xs.size == 0:
+        e = np.zeros(0, np.int32)
+        return {"u_q8": e, "v_q8": e, "quality": e, "candidates": e, "evaluations": e}
+    h, w = prev.shape
+    nl = levels_used(h, w, p.levels)
+    s0s, s1s = pyramid(prev, nl), pyramid(curr, nl)
     xs = xs.astype(np.int64)
     ys = ys.astype(np.int64)
-    for k in reversed(range(nl)):
-        s0, s1 = s0s[k], s1s[k]
-        hk, wk = s0.shape
-        ex0, ey0 = gradients(s0)
-        ex1, ey1 = gradients(s1)
-        xk = np.minimum(xs >> k, wk - 1)
-        yk = np.minimum(ys >> k, hk - 1)
-        iu0, iv0 = (du + 128) >> 8, (dv + 128) >> 8
-        et = 2 * (_gather(s1, yk + iv0, xk + iu0) - _gather(s0, yk, xk))
-        fx0, fy0 = ex0[yk, xk], ey0[yk, xk]
-        mask = candidate_mask(fx0, fy0, et, n)
-        cost = feature_costs(ex0, ey0, ex1, ey1, xk, yk, iu0, iv0, n, p.patch_radius)
-        inner = np.where(mask, cost[:, 1:-1, 1:-1], _NOT_CANDIDATE).reshape(npts, -1)
-        best = inner.argmin(axis=1)
-        bv, bu = best // g + 1, best % g + 1              # extended-grid indices
-        pi = np.arange(npts)
-        c0 = cost[pi, bv, bu]
-        offu = parabola_q8(cost[pi, bv, bu - 1], c0, cost[pi, bv, bu + 1])
-        offv = parabola_q8(cost[pi, bv - 1, bu], c0, cost[pi, bv + 1, bu])
-        if k == 0:
-            cand = mask.sum(axis=(1, 2)).astype(np.int32)
-            padded = np.zeros((npts, g + 2, g + 2), bool)
-            padded[:, 1:-1, 1:-1] = mask
-            evals = cand.copy()
-            for dvv, duu in ((0, -1), (0, 1), (-1, 0), (1, 0)):
-                evals += ~padded[pi, bv + dvv, bu + duu]
-        du = (iu0 + bu - 1 - n) * 256 + offu
-        dv = (iv0 + bv - 1 - n) * 256 + offv
-        du, dv, det, trace, resid = refine(s0, s1, ex0, ey0, xk, yk, du, dv,
-                                           p.refine_radius, p.refine_iters)
-        if k > 0:
-            du, dv = 2 * du, 2 * dv
+    cell = grid_cell_size_px(h, w, p.max_points, p.grid_cell_px)
+    grid = None
+    for k in reversed(range(1, nl)):
+        ex, ey = gradients(s0s[k])
+        gx, gy, ny, nx = grid_points(ex, ey, cell)
+        if grid is None:
+            du = dv = np.zeros(gx.size, np.int64)
+        else:
+            du, dv = predict(grid[0], grid[1], cell, gx, gy)
+        du, dv, _, _, _ = track_level(s0s[k], s1s[k], gx, gy, du, dv, p, finest=False)
+        grid = (median3x3(du.reshape(ny, nx)), median3x3(dv.reshape(ny, nx)))
+    if grid is None:
+        du = dv = np.zeros(xs.size, np.int64)
+    else:
+        du, dv = predict(grid[0], grid[1], cell, xs, ys)
+    du, dv, cand, evals, quality = track_level(s0s[0], s1s[0], xs, ys, du, dv, p, finest=True)
     return {
         "u_q8": du.astype(np.int32),
         "v_q8": dv.astype(np.int32),
-        "quality": quality_of(det, trace, resid, p.refine_radius),
+        "quality": quality,
         "candidates": cand,
         "evaluations": evals,
     }
