@@ -8,6 +8,7 @@ import importlib
 BENCHES = {
     "flow": "robotapp.flow.bench",
     "tick": "robotapp.perception.bench_tick",
+    "ground-speed": "robotapp.perception.bench_ground_speed",
 }
 
 
