@@ -36,18 +36,20 @@ class SafetyConfig:
     battery_critical_fraction: float = setting(0.07, ge=0, le=1)
     slow_speed_mps: float = setting(0.4, gt=0, doc="speed cap of a SLOW verdict")
     overrun_streak: int = setting(5, ge=1, doc="this many overrunning ticks in a row is a fault")
-    frozen_frames: int = setting(6, ge=2, doc="identical frames in a row while moving: the camera is frozen")
+    frozen_frames: int = setting(6, ge=2, doc="bit-identical frames in a row: the camera is frozen")
     garbage_min_std: float = setting(1.5, ge=0, doc="a frame flatter than this (grey levels) is garbage")
     encoder_jump_factor: float = setting(3.0, gt=1, doc="an encoder step this many times the wheel limit is a glitch")
-    gyro_stuck_samples: int = setting(30, ge=3, doc="bit-identical gyro rates this many times while turning")
-    gyro_disagree_rps: float = setting(0.8, gt=0, doc="gyro vs wheel yaw rate difference that is a fault")
-    gyro_disagree_ms: float = setting(400.0, gt=0)
+    gyro_stuck_samples: int = setting(30, ge=3, doc="bit-identical gyro samples in a row (a live sensor always "
+                                                    "shows noise in its last bits)")
+    gyro_disagree_rps: float = setting(0.8, gt=0, doc="mean gyro - wheel yaw rate that is a fault")
+    gyro_noise_rps: float = setting(0.3, gt=0, doc="rms of gyro - wheel yaw rate that is a fault")
+    gyro_residual_tau_ms: float = setting(300.0, gt=0, doc="time constant of the gyro residual statistics")
     tilt_limit_deg: float = setting(25.0, gt=0, lt=90, doc="the body tilted more than this: fall or kerb")
     bump_mps2: float = setting(12.0, gt=0, doc="horizontal acceleration spike that is a collision")
     stall_ms: float = setting(400.0, gt=0, doc="a wheel commanded but not turning this long is a stall")
-    stall_min_command_rps: float = setting(2.0, gt=0)
+    stall_min_command_rps: float = setting(1.0, gt=0, doc="commands slower than this are not judged for stall")
     slip_ratio: float = setting(0.15, gt=0, lt=1, doc="|wheel - ground| / wheel speed that is slip")
-    slip_min_speed_mps: float = setting(0.15, gt=0)
+    slip_min_speed_mps: float = setting(0.05, gt=0, doc="slower than this, slip is not judged")
     slip_ms: float = setting(300.0, gt=0)
     gps_stale_ms: float = setting(3000.0, gt=0, doc="no fix this long: position unknown (degrades only)")
 
@@ -89,6 +91,8 @@ class MotionState:
     """What the robot itself commanded and estimated, for the plausibility checks."""
     wheel_cmd_rps: tuple[float, float] = (0.0, 0.0)
     ground_speed_mps: float | None = None     # from the ground-speed estimator, when there is one
+    # the wheels' speed through the estimator's own low-pass, so the two compare without lag
+    ground_encoder_speed_mps: float | None = None
 
 
 _ROLE_TEXT = {
@@ -96,9 +100,10 @@ _ROLE_TEXT = {
     "cane": "handle sensor", "haptic": "vibration motor", "speech_in": "microphone",
     "speech_out": "speaker", "gps": "GPS", "battery": "battery monitor",
 }
-# Roles the robot can guide safely without: their loss only degrades.
-_SLOW_ON_ERROR = {"speech_out", "haptic", "ground_camera"}   # one channel to the user left: slow
-_NOTICE_ON_ERROR = {"gps", "battery", "speech_in"}            # guiding is unaffected
+# Roles the robot can guide safely without: their loss only degrades. Every other role is
+# needed to guide safely or to talk with the user (a dead microphone cannot hear "stop").
+_SLOW_ON_ERROR = {"ground_camera"}      # ground speed lost: slip can no longer be seen
+_NOTICE_ON_ERROR = {"gps", "battery"}   # no position / no charge reading: said, guiding goes on
 
 
 class Supervisor:
@@ -120,7 +125,9 @@ class Supervisor:
         self._gyro_prev: tuple | None = None
         self._gyro_seq: int | None = None
         self._gyro_same = 0
-        self._gyro_disagree_since: int | None = None
+        self._gyro_res_mean = 0.0
+        self._gyro_res_sq = 0.0
+        self._gyro_res_t_ns: int | None = None
         self._stall_since: int | None = None
         self._slip_since: int | None = None
         self.last = Assessment(Verdict.STOP, 0.0, [Cause("starting", "starting", Verdict.STOP)])
@@ -151,10 +158,6 @@ class Supervisor:
             return Cause(f"{role}-stale", f"the {_ROLE_TEXT[role]} stopped sending", Verdict.FAULT)
         return None
 
-    def _wheels_turning(self, snap: Snapshot) -> bool:
-        e = snap.encoders
-        return e is not None and max(abs(e.left_rps), abs(e.right_rps)) > 0.5
-
     def _check_frame(self, snap: Snapshot) -> Cause | None:
         f = snap.frame
         if f is None or not snap.new_frame:
@@ -166,8 +169,8 @@ class Supervisor:
         if float(sub.std()) < self.config.garbage_min_std:
             return Cause("camera-garbage", "the camera image is blank", Verdict.FAULT)
         sig = sub.tobytes()
-        # A real sensor never repeats an image bit for bit while the robot moves.
-        if sig == self._frame_sig and self._wheels_turning(snap):
+        # A live image sensor never repeats an image bit for bit: its noise alone changes it.
+        if sig == self._frame_sig:
             self._same_frames += 1
         else:
             self._same_frames = 0
@@ -177,6 +180,7 @@ class Supervisor:
         return None
 
     def _check_encoders(self, snap: Snapshot) -> Cause | None:
+        self._enc_glitch = False
         e = snap.encoders
         if e is None:
             return None
@@ -185,37 +189,53 @@ class Supervisor:
             dt = max((e.t_ns - prev.t_ns) / 1e9, 1e-3)
             limit = self.wheel_limit_rps * self.config.encoder_jump_factor * dt + 0.05
             bad = any(not math.isfinite(v) for v in (e.left_rad, e.right_rad, e.left_rps, e.right_rps))
-            if bad or abs(e.left_rad - prev.left_rad) > limit or abs(e.right_rad - prev.right_rad) > limit:
+            too_fast = max(abs(e.left_rps), abs(e.right_rps)) > self.config.encoder_jump_factor * self.wheel_limit_rps
+            if bad or too_fast or abs(e.left_rad - prev.left_rad) > limit or abs(e.right_rad - prev.right_rad) > limit:
                 self._enc_glitch = True
                 return Cause("encoder-glitch", "the wheel sensors jumped", Verdict.FAULT)
         return None
 
     def _check_gyro(self, snap: Snapshot) -> Cause | None:
-        g, e, c = snap.gyro, snap.encoders, self.config
+        g, c = snap.gyro, self.config
         if g is None:
             return None
         if not math.isfinite(g.yaw_rate_rps):
             return Cause("gyro-bad", "the gyro sends bad data", Verdict.FAULT)
-        if g.seq != self._gyro_seq:
-            key = (g.yaw_rate_rps, g.rates_rps)
-            wheel_yaw = self._wheel_yaw_rate(snap)
-            turning = wheel_yaw is not None and abs(wheel_yaw) > 0.3
-            self._gyro_same = self._gyro_same + 1 if (key == self._gyro_prev and turning) else 0
-            self._gyro_prev, self._gyro_seq = key, g.seq
-        if self._gyro_same >= c.gyro_stuck_samples:
-            return Cause("gyro-stuck", "the gyro is stuck", Verdict.FAULT)
+        if g.seq == self._gyro_seq:
+            return self._gyro_verdict()
+        key = (g.yaw_rate_rps, g.rates_rps, g.accel_mps2)
+        self._gyro_same = self._gyro_same + 1 if key == self._gyro_prev else 0
+        self._gyro_prev, self._gyro_seq = key, g.seq
         wheel_yaw = self._wheel_yaw_rate(snap)
-        if wheel_yaw is not None and e is not None and abs(g.yaw_rate_rps - wheel_yaw) > c.gyro_disagree_rps:
-            self._gyro_disagree_since = self._gyro_disagree_since or snap.now_ns
-            if (snap.now_ns - self._gyro_disagree_since) / 1e6 >= c.gyro_disagree_ms:
-                return Cause("gyro-disagrees", "the gyro disagrees with the wheels", Verdict.FAULT)
-        else:
-            self._gyro_disagree_since = None
+        if wheel_yaw is not None:
+            # Exponential mean and mean square of the residual against the wheels: a bias shows
+            # in the mean, a noisy sensor in the spread.
+            dt_ms = 0.0 if self._gyro_res_t_ns is None else (g.t_ns - self._gyro_res_t_ns) / 1e6
+            self._gyro_res_t_ns = g.t_ns
+            a = 1.0 - math.exp(-max(dt_ms, 0.0) / c.gyro_residual_tau_ms)
+            r = g.yaw_rate_rps - wheel_yaw
+            self._gyro_res_mean += a * (r - self._gyro_res_mean)
+            self._gyro_res_sq += a * (r * r - self._gyro_res_sq)
+        return self._gyro_verdict()
+
+    def _gyro_verdict(self) -> Cause | None:
+        c = self.config
+        if self._gyro_same + 1 >= c.gyro_stuck_samples:
+            return Cause("gyro-stuck", "the gyro is stuck", Verdict.FAULT)
+        if abs(self._gyro_res_mean) > c.gyro_disagree_rps:
+            return Cause("gyro-disagrees", "the gyro disagrees with the wheels", Verdict.FAULT)
+        spread = math.sqrt(max(0.0, self._gyro_res_sq - self._gyro_res_mean ** 2))
+        if spread > c.gyro_noise_rps:
+            return Cause("gyro-noisy", "the gyro is noisy", Verdict.FAULT)
         return None
 
     def _wheel_yaw_rate(self, snap: Snapshot) -> float | None:
+        """Yaw rate from the wheels, or None when the encoders' reading is not believable
+        (a glitch must not poison the gyro's residual statistics for seconds)."""
         e = snap.encoders
-        if e is None:
+        if e is None or self._enc_glitch:
+            return None
+        if not (abs(e.left_rps) <= 1.5 * self.wheel_limit_rps and abs(e.right_rps) <= 1.5 * self.wheel_limit_rps):
             return None
         return self.wheel_radius_m * (e.right_rps - e.left_rps) / self.track_width_m
 
@@ -243,7 +263,8 @@ class Supervisor:
                     out.append(Cause("wheel-stall", "a wheel is blocked", Verdict.FAULT))
             else:
                 self._stall_since = None
-            v_wheels = self.wheel_radius_m * (e.left_rps + e.right_rps) / 2
+            v_wheels = (motion.ground_encoder_speed_mps if motion.ground_encoder_speed_mps is not None
+                        else self.wheel_radius_m * (e.left_rps + e.right_rps) / 2)
             if motion.ground_speed_mps is not None and abs(v_wheels) >= c.slip_min_speed_mps:
                 if abs(v_wheels - motion.ground_speed_mps) / abs(v_wheels) > c.slip_ratio:
                     self._slip_since = self._slip_since or snap.now_ns

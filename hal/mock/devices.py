@@ -9,6 +9,7 @@ the samples a real device would have delivered by then. Faults are scheduled win
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -129,6 +130,8 @@ class MockCamera(_Scripted):
         self._pad = pad
         self._injected: collections.deque = collections.deque(maxlen=8)
         self._cache: Frame | None = None
+        rng = np.random.default_rng(settings.texture_seed + 1)
+        self._noise = [rng.integers(0, 2, (settings.height, settings.width), dtype=np.uint8) for _ in range(7)]
 
     @property
     def info(self) -> CameraInfo:
@@ -139,6 +142,7 @@ class MockCamera(_Scripted):
         self._injected.append(np.ascontiguousarray(gray, dtype=np.uint8))
 
     def latest(self) -> Frame | None:
+        import cv2
         self._check()
         idx = self._sample_index()
         if self._cache is not None and self._cache.seq == idx:
@@ -151,6 +155,8 @@ class MockCamera(_Scripted):
             oy = int(round(self._pad + (dy * idx) % self._pad))
             h, w = self.settings.height, self.settings.width
             gray = self._texture[oy:oy + h, ox:ox + w].copy()
+        # sensor noise of one grey level, as every live camera has (so no two frames are equal)
+        gray = cv2.add(gray, self._noise[idx % len(self._noise)])
         self._cache = Frame(t_ns=self._sample_t_ns(idx), seq=idx, gray=gray)
         return self._cache
 
@@ -223,8 +229,9 @@ class MockGyro(_Scripted):
     def read(self) -> GyroSample | None:
         self._check()
         idx = self._sample_index()
-        return GyroSample(self._sample_t_ns(idx), idx, self.yaw_rate_rps,
-                          (0.0, 0.0, self.yaw_rate_rps), (0.0, 0.0, 9.81))
+        # A live MEMS gyro is never bit-for-bit constant: a few LSB of noise (about 1e-4 rad/s).
+        yaw = self.yaw_rate_rps + 1e-4 * math.sin(idx * 2.399963)
+        return GyroSample(self._sample_t_ns(idx), idx, yaw, (0.0, 0.0, yaw), (0.0, 0.0, 9.81))
 
 
 @dataclass(frozen=True)

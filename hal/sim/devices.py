@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.clocks import VirtualClock
-from hal.errors import ConfigError, DeviceDisconnected, DeviceError
+from hal.errors import ConfigError, DeviceBadData, DeviceDisconnected, DeviceError, DeviceTimeout
 from hal.interfaces import (BatterySample, CameraInfo, CaneSample, EncoderSample, Frame, GpsFix, GyroSample,
                             HapticPattern, PRIORITY_INFO, Utterance)
 from hal.mock.devices import History
@@ -44,6 +44,33 @@ FAULT_EFFECTS = {
     "loop-stall": "every camera read blocks for 60 ms (the tick overruns)",
 }
 LOOP_STALL_NS = 60_000_000
+
+# Faults of the hardware below a device, as the real backends surface them (hal/linux): the
+# kind -> the roles it hits and the error each then raises. A drive fault also stops the
+# wheels in the world (the servo bus watchdog / the autopilot's override timeout).
+BUS_FAULTS = {
+    "i2c-error": (("gyro", "cane", "haptic", "battery"),
+                  lambda role: DeviceTimeout(role, "I2C transfer failed: [Errno 121] Remote I/O error")),
+    "serial-garbage": (("drive", "gps"), lambda role: DeviceBadData(role, "garbage on the serial link (bad checksums)")),
+    "servo-timeout": (("drive",), lambda role: DeviceTimeout(role, "no status packet from servo 1 within 20 ms")),
+    "heartbeat-loss": (("drive",), lambda role: DeviceDisconnected(role, "autopilot heartbeat lost for 1.0 s")),
+    "asr-crash": (("speech_in",), lambda role: DeviceError(role, "the recogniser worker died; restarting")),
+    "tts-fail": (("speech_out",), lambda role: DeviceError(role, "espeak-ng exited with status 1")),
+}
+FAULT_EFFECTS.update({
+    "i2c-error": "every I2C device (gyro, cane, haptic, battery) raises DeviceTimeout (errno 121)",
+    "serial-garbage": "the serial links (drive, GPS) deliver garbage: DeviceBadData",
+    "servo-timeout": "the wheel servos stop answering: DeviceTimeout; their bus watchdog stops them",
+    "heartbeat-loss": "the autopilot's heartbeat is lost: DeviceDisconnected; its failsafe stops the wheels",
+    "asr-crash": "the speech recogniser dies: SpeechIn.poll raises DeviceError until it restarts",
+    "tts-fail": "speech synthesis fails: SpeechOut.say raises DeviceError",
+})
+
+
+def raise_bus_fault(world: "World", role: str, now_ns: int) -> None:
+    for kind, (roles, make) in BUS_FAULTS.items():
+        if role in roles and world.fault_active(kind, now_ns):
+            raise make(role)
 
 
 def _world(ctx) -> World:
@@ -274,6 +301,7 @@ class SimDrive(_Periodic):
         now = self._now()
         if self.world.fault_active("drive-disconnect", now):
             raise DeviceDisconnected("drive", "the motor controller does not answer")
+        raise_bus_fault(self.world, "drive", now)
         return now
 
     def set_wheel_velocities(self, left_rps: float, right_rps: float) -> None:
@@ -344,6 +372,7 @@ class SimGyro(_Periodic):
         w = self.world
         if w.fault_active("gyro-disconnect", now):
             raise DeviceDisconnected("gyro", "no answer on the I2C bus")
+        raise_bus_fault(w, "gyro", now)
         idx = self._index(now)
         if self._last is not None and self._last.seq == idx:
             return self._last
@@ -385,6 +414,7 @@ class SimCane(_Periodic):
         w = self.world
         if w.fault_active("cane-disconnect", now):
             raise DeviceDisconnected("cane", "the handle's cable is unplugged")
+        raise_bus_fault(w, "cane", now)
         idx = self._index(now)
         return CaneSample(self._t(idx), idx, w.upper, w.lower, w.user_grip)
 
@@ -401,6 +431,7 @@ class SimHaptic:
         self.closed = False
 
     def set_intensity(self, level: float) -> None:
+        raise_bus_fault(self.world, "haptic", self.clock.now_ns())
         level = min(1.0, max(0.0, float(level)))
         if level != self._level or not len(self.levels):
             now = self.clock.now_ns()
@@ -410,6 +441,7 @@ class SimHaptic:
 
     def play(self, pattern: HapticPattern) -> None:
         now = self.clock.now_ns()
+        raise_bus_fault(self.world, "haptic", now)
         self.patterns.append(now, pattern.name)
         self.world.haptic_patterns.append((now, pattern.name))
 
@@ -435,6 +467,7 @@ class SimSpeechOut:
 
     def say(self, text: str, priority: int = PRIORITY_INFO) -> None:
         now = self.clock.now_ns()
+        raise_bus_fault(self.world, "speech_out", now)
         self.spoken.append(now, (text, priority))
         self.world.spoken.append((now, text, priority))
         self._until_ns = now + int(max(1, len(text.split())) * 60e9 / self.settings.rate_wpm) + 200_000_000
@@ -473,6 +506,7 @@ class SimSpeechIn:
     def poll(self) -> list[Utterance]:
         now = self.clock.now_ns()
         self.world.sync(now)
+        raise_bus_fault(self.world, "speech_in", now)
         script = self.world.speech_script
         out = []
         while self._next < len(script) and script[self._next][0] + self.latency_ns <= now:
@@ -506,6 +540,7 @@ class SimGps(_Periodic):
 
     def read(self) -> GpsFix | None:
         now = self._now()
+        raise_bus_fault(self.world, "gps", now)
         spec = self.world.sc.gps
         if spec is None:
             return None
@@ -548,6 +583,7 @@ class SimBattery(_Periodic):
     def read(self) -> BatterySample | None:
         now = self._now()
         w = self.world
+        raise_bus_fault(w, "battery", now)
         idx = self._index(now)
         s = self.settings
         frac = w.battery_fraction

@@ -22,7 +22,8 @@ Texture = Literal["carpet", "tiles", "wood", "paint", "posters", "brick", "ceili
 FAULT_KINDS = ("camera-freeze", "camera-stall", "camera-disconnect", "camera-garbage",
                "encoder-stuck", "encoder-glitch", "drive-disconnect",
                "gyro-stuck", "gyro-noise", "gyro-disconnect",
-               "grip-release", "cane-disconnect", "slip", "battery-low", "loop-stall")
+               "grip-release", "cane-disconnect", "slip", "battery-low", "loop-stall",
+               "i2c-error", "serial-garbage", "servo-timeout", "heartbeat-loss", "asr-crash", "tts-fail")
 FaultKind = Literal[FAULT_KINDS]  # type: ignore[valid-type]
 
 

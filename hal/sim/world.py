@@ -22,6 +22,9 @@ LOG_MAXLEN = 200_000          # bounded logs: 2.7 h at 20 Hz
 HISTORY = 512                 # physics steps kept for interpolation (2.5 s at 5 ms)
 _H_T, _H_X, _H_Y, _H_YAW, _H_AL, _H_AR, _H_WL, _H_WR, _H_V, _H_OM = range(10)
 
+# Faults that leave the motors without commands: the controller's own watchdog stops them.
+DRIVE_DEAD_FAULTS = ("drive-disconnect", "servo-timeout", "heartbeat-loss", "serial-garbage")
+
 
 @dataclass
 class FaultWindow:
@@ -236,7 +239,8 @@ class World:
                 self.event("fault-injected", fault=f.kind, duration_s=round((f.end_ns - f.start_ns) / 1e9, 3))
         self.t_ns = t_new
         # motors: first-order lag toward the command, acceleration-limited; a lost bus stops them
-        target = self.cmd if (self.drive_connected and not self.fault_active("drive-disconnect")) else (0.0, 0.0)
+        target = self.cmd if (self.drive_connected and not any(self.fault_active(k) for k in DRIVE_DEAD_FAULTS)) \
+            else (0.0, 0.0)
         k = 1.0 - math.exp(-dt / max(self.motor_lag_s, 1e-4))
         amax = self.max_wheel_accel_rps2 * dt
         lim = self.drive.max_wheel_rps

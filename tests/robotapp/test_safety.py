@@ -79,8 +79,10 @@ def test_device_error_roles():
     w = World()
     a = w.step(errors={"gps": DeviceTimeout("gps", "silent")})
     assert a.verdict == Verdict.GO and "gps-error" in codes(a)      # degrades only
+    w = World()       # a dead speaker or microphone: the robot cannot talk with the user
+    assert w.step(errors={"speech_out": DeviceTimeout("speech_out", "x")}).verdict == Verdict.FAULT
     w = World()
-    assert w.step(errors={"speech_out": DeviceTimeout("speech_out", "x")}).verdict == Verdict.SLOW
+    assert w.step(errors={"ground_camera": DeviceTimeout("ground_camera", "x")}).verdict == Verdict.SLOW
 
 
 def test_grip_release_stops_after_half_a_second_and_resumes_on_grip():
@@ -135,13 +137,12 @@ def test_encoder_glitch():
     assert "encoder-glitch" in codes(w.step())
 
 
-def test_frozen_camera_while_moving():
+def test_frozen_camera():
     w = World()
-    w.wheel_rps = 10.0
     found = [("camera-frozen" in codes(w.step(frozen=True))) for _ in range(8)]
     assert not found[0] and found[-1]
-    w = World()                                          # standing still: a static image is fine
-    assert not any("camera-frozen" in codes(w.step(frozen=True)) for _ in range(10))
+    w = World()                                          # a live image changes: never frozen
+    assert not any("camera-frozen" in codes(w.step()) for _ in range(10))
 
 
 def test_garbage_frame():
@@ -150,7 +151,7 @@ def test_garbage_frame():
     assert "camera-garbage" in codes(w.step(frame=Frame(w.t, 7, flat)))
 
 
-def test_gyro_stuck_while_turning():
+def test_gyro_stuck():
     w = World()
     stuck = {}
     for i in range(40):
@@ -191,3 +192,18 @@ def test_missing_samples_after_grace_is_a_fault():
     assert early.verdict == Verdict.STOP and "camera-waiting" in codes(early)
     late = sup.assess(Snapshot(now_ns=T0 + 2000 * MS))
     assert late.verdict == Verdict.FAULT and "camera-stale" in codes(late)
+
+
+def test_gyro_noise_and_bias_against_the_wheels():
+    rng = np.random.default_rng(5)
+    for yaw_fn, code in ((lambda: float(rng.normal(0, 0.6)), "gyro-noisy"), (lambda: 1.2, "gyro-disagrees")):
+        w = World()
+        found = []
+        for i in range(40):
+            s = w.snap()
+            s.gyro = GyroSample(w.t, s.gyro.seq, yaw_fn() + float(rng.normal(0, 1e-3)), None, (0.0, 0.0, 9.81))
+            found.append(code in codes(w.sup.assess(s)))
+            w.t += 33 * MS
+        assert not found[0] and found[-1], code
+    w = World()     # a healthy gyro agreeing with the wheels: nothing
+    assert not any({"gyro-noisy", "gyro-disagrees"} & codes(w.step()) for _ in range(40))
