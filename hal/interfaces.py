@@ -175,6 +175,8 @@ class SpeechOut(Device, Protocol):
         """Start speaking text; a higher priority interrupts a lower one."""
     def is_speaking(self) -> bool: ...
     def cancel(self) -> None: ...
+    def set_volume(self, level: float) -> None:
+        """Speak at level 0..1 from the next message on (the user said louder or quieter)."""
 
 
 @runtime_checkable

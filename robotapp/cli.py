@@ -18,8 +18,10 @@ COMMANDS = {
     "run": ("robotapp.commands.run", "run the robot on a board"),
     "check": ("robotapp.commands.check", "validate a board file and print its summary"),
     "bench": ("robotapp.commands.bench", "benchmarks (flow, tick, ...)"),
+    "voice": ("robotapp.commands.voice", "decode a WAV file with the voice recogniser, print the command as JSON"),
     "sim": ("robotapp.commands.sim", "run the robot in the simulated world and score it"),
     "replay": ("robotapp.commands.replay", "run the app on a recorded walk (--check: bit-exact)"),
+    "calibrate": ("robotapp.commands.calibrate", "calibrate the camera from chessboard images into a board file"),
 }
 
 

@@ -16,7 +16,10 @@ from hal.errors import DeviceError
 from hal.interfaces import PRIORITY_INFO, PRIORITY_NAVIGATION, PRIORITY_SAFETY, Hal
 from robotapp.config import BoardConfig
 from robotapp.guidance.core import Guidance
+from robotapp.guidance.yielding import YieldParams, YieldPolicy
 from robotapp.interaction.core import Interaction
+from robotapp.perception.moving_stage import MovingStage
+from robotapp.perception.ground_speed import GroundSpeed, GroundSpeedEstimator
 from robotapp.perception.pipeline import Perception
 from robotapp.safety import Assessment, MotionState, Supervisor, Verdict
 from robotapp.snapshot import Snapshot
@@ -57,7 +60,7 @@ class GuideRobot:
         drive = config.settings("drive")
         self.supervisor = Supervisor(config.safety, self.now_ns, wheel_limit_rps=drive.max_wheel_rps,
                                      track_width_m=drive.track_width_m, wheel_radius_m=drive.wheel_radius_m)
-        self.interaction = Interaction(hal, config, self.emit)
+        self.interaction = Interaction(hal, config, self.emit, self._command_failed)
         self.mode = Mode.IDLE
         self.wants_guiding = config.guide.autostart
         self.stop_reason = "not started"
@@ -68,12 +71,20 @@ class GuideRobot:
         self._ground_seq: int | None = None
         self._last_causes: tuple[str, ...] = ()
         self.last_snapshot: Snapshot | None = None
+        self.command_errors: dict[str, DeviceError] = {}     # role -> error raised by a command
+        ground_cam = config.settings("ground_camera")
+        self.ground_speed_estimator = (GroundSpeedEstimator(ground_cam, role="ground") if ground_cam is not None
+                                       else GroundSpeedEstimator(config.settings("camera"), role="forward"))
+        self.ground_speed: GroundSpeed | None = None
         self.ticks = 0
         # perception and guidance (issue 5); last_percept is what the sim scores and draws
         cam = config.settings("camera")
         self.perception = Perception.from_config(config)
         self.guidance = Guidance(config.guide, config.settings("drive"), (cam.width, cam.height), self.interaction)
         self.last_percept = None
+        # moving people (issue 6, seed 004): the detector and the yield policy
+        self.moving = MovingStage(hal.camera.info, cam, config.perception.moving)
+        self.yielding = YieldPolicy(getattr(config.guide, "yielding", None) or YieldParams(), self.interaction)
 
     # ------------------------------------------------------------------ events
     def emit(self, kind: str, **fields) -> None:
@@ -86,10 +97,14 @@ class GuideRobot:
         self.now_ns = now_ns
         snap = self.sense(now_ns)
         self.last_snapshot = snap          # what this tick sensed (the recorder reads it)
+        self.update_ground_speed(snap)
         self.assessment = self.supervisor.assess(snap, self.motion_state())
         self.handle_commands(self.interaction.hear(snap.utterances, now_ns))
         self.guard(self.assessment)
+        mode_before = self.mode
         command = self.decide(snap, self.assessment)
+        if self.mode != mode_before:
+            self.emit("mode", mode=self.mode.value, was=mode_before.value)
         self.act(command)
         self.interaction.step(now_ns)
         self.ticks += 1
@@ -101,8 +116,36 @@ class GuideRobot:
 
     def motion_state(self) -> MotionState:
         """What the robot commanded and estimates, for the supervisor's plausibility checks."""
-        ground = getattr(getattr(self, "last_percept", None), "ground_speed_mps", None)
-        return MotionState(wheel_cmd_rps=self.wheel_cmd_rps, ground_speed_mps=ground)
+        gs = self.ground_speed
+        if gs is None or gs.encoder_speed_mps is None:
+            return MotionState(wheel_cmd_rps=self.wheel_cmd_rps)
+        return MotionState(wheel_cmd_rps=self.wheel_cmd_rps, ground_speed_mps=gs.speed_mps,
+                           ground_encoder_speed_mps=gs.encoder_speed_mps)
+
+    def update_ground_speed(self, snap: Snapshot) -> None:
+        """Seed 003: the speed over the ground from the downward camera (or the floor in the
+        forward view), against the wheels' speed through the same filter, for slip."""
+        frame, new = ((snap.ground_frame, snap.new_ground_frame) if self.hal.ground_camera is not None
+                      else (snap.frame, snap.new_frame))
+        if not new or frame is None:
+            return
+        enc = snap.encoders
+        drive = self.config.settings("drive")
+        v_enc = None if enc is None else drive.wheel_radius_m * (enc.left_rps + enc.right_rps) / 2
+        yaw = None if snap.gyro is None else snap.gyro.yaw_rate_rps
+        estimate = self.ground_speed_estimator.update(frame, v_enc, yaw)
+        if estimate is not None:
+            self.ground_speed = estimate
+        elif self.ground_speed is not None and (snap.now_ns - self.ground_speed.t_ns) > 500_000_000:
+            self.ground_speed = None        # an old estimate says nothing about now
+
+    @property
+    def ground_speed_mps(self) -> float | None:
+        return None if self.ground_speed is None else self.ground_speed.speed_mps
+
+    def _command_failed(self, role: str, exc: DeviceError) -> None:
+        """An output (drive, speech, haptic) failed: the supervisor sees it on the next tick."""
+        self.command_errors.setdefault(role, exc)
 
     # ------------------------------------------------------------------ sense
     def _read(self, snap: Snapshot, role: str, fn):
@@ -116,6 +159,9 @@ class GuideRobot:
     def sense(self, now_ns: int) -> Snapshot:
         hal = self.hal
         snap = Snapshot(now_ns=now_ns)
+        # errors of the previous tick's commands (drive, speech, haptic) count as this tick's
+        snap.errors.update(self.command_errors)
+        self.command_errors.clear()
         snap.frame = self._read(snap, "camera", hal.camera.latest)
         if snap.frame is not None:
             snap.new_frame = snap.frame.seq != self._frame_seq
@@ -139,33 +185,59 @@ class GuideRobot:
 
     # ------------------------------------------------------------------ guard and commands
     def handle_commands(self, commands) -> None:
+        """The user's voice commands. Motion commands only set what the user wants; the
+        supervisor's verdict still bounds every motion (decide/act)."""
+        snap = getattr(self, "last_snapshot", None)
+        if snap is not None:
+            self.interaction.sense(snap)          # odometry and GPS for "where am I"
+        ia, now = self.interaction, self.now_ns
+        # Answers go at navigation priority: the user is waiting for them, unlike
+        # unsolicited information; safety messages still come first.
         for cmd in commands:
-            self.emit("command", name=cmd.name)
-            if cmd.name == "go":
+            self.emit("command", name=cmd.name, text=cmd.text, confidence=round(cmd.confidence, 3))
+            name = cmd.name
+            if name == "go":
                 cleared = self.supervisor.user_said_go()
                 self.wants_guiding = True
                 if cleared:
                     self.emit("cleared", causes=cleared)
-                self.interaction.vibrate("ack", self.now_ns)
-            elif cmd.name in ("stop", "wait"):
+                ia.vibrate("ack", now)
+                ia.say("going", PRIORITY_NAVIGATION, now, key="user-go")
+            elif name in ("stop", "wait"):
                 self.wants_guiding = False
-                self.stop_reason = "you said stop" if cmd.name == "stop" else "you said wait"
-                if cmd.name == "stop":
+                self.stop_reason = "you said stop" if name == "stop" else "you said wait"
+                if name == "stop":
                     self.supervisor.emergency_stop()
-                self.interaction.say("stopping", PRIORITY_SAFETY, self.now_ns, key="user-stop")
-                self.interaction.vibrate("stop", self.now_ns)
-            elif cmd.name == "why_stop":
-                self.interaction.say(self.stop_reason, PRIORITY_INFO, self.now_ns, key="why")
-            elif cmd.name == "repeat":
-                if self.interaction.last_message:
-                    self.interaction.say(self.interaction.last_message, PRIORITY_INFO, self.now_ns, key="repeat")
-            elif cmd.name == "battery":
-                b = self.hal.battery.read() if self.hal.battery is not None else None
+                # the stop is immediate (this tick's decide commands zero): at_ns is now
+                ia.announce_stop(self.stop_reason, now, now)
+            elif name == "why_stop":
+                if self.mode == Mode.GUIDING:
+                    text = "we are not stopped"
+                else:
+                    text = f"we stopped because {self.stop_reason}"
+                ia.say(text, PRIORITY_NAVIGATION, now, key="why")
+            elif name == "repeat":
+                ia.repeat_last(now)
+            elif name == "battery":
+                b = snap.battery if snap is not None else None
                 text = "battery level unknown" if b is None else f"battery {round(b.fraction * 100)} percent"
-                self.interaction.say(text, PRIORITY_INFO, self.now_ns, key="battery")
-            elif cmd.name == "help":
-                self.interaction.say("say go, stop, wait, faster, slower, turn left, turn right, "
-                                     "where am i, why did we stop, battery, or repeat", PRIORITY_INFO, self.now_ns)
+                ia.say(text, PRIORITY_NAVIGATION, now, key="battery")
+            elif name == "where_am_i":
+                ia.say(ia.where_am_i(), PRIORITY_NAVIGATION, now, key="where")
+            elif name in ("louder", "quieter"):
+                ia.change_volume(name == "louder", now)
+            elif name in ("faster", "slower"):
+                ia.change_pace(name == "faster", now)
+                self.guidance.adjust_pace(+1 if name == "faster" else -1, now)
+            elif name in ("turn_left", "turn_right", "turn_around"):
+                # guidance turns when it is safe and says and vibrates the turn itself
+                self.guidance.turn(name[len("turn_"):], self.perception.pose_now(now)[2], now)
+            elif name in ("corridor_mode", "free_mode"):
+                self.guidance.set_mode(name[: -len("_mode")], now)
+            elif name == "help":
+                ia.say("say go, stop, wait, faster, slower, turn left, turn right, turn around, corridor mode, "
+                       "free mode, where am i, why did we stop, battery, repeat, louder, or quieter",
+                       PRIORITY_NAVIGATION, now, key="help")
 
     def guard(self, a: Assessment) -> None:
         """Announce every change of the supervisor's causes: spoken, vibrated, logged."""
@@ -175,17 +247,21 @@ class GuideRobot:
         new = [c for c in a.causes if c.code not in self._last_causes]
         self._last_causes = codes
         self.emit("safety", verdict=a.verdict.name.lower(), causes=list(codes), needs_go=a.needs_go)
+        ia, now = self.interaction, self.now_ns
         for cause in new:
             if cause.code.endswith("-waiting") or cause.code in ("starting", "user-stop"):
                 continue
-            if cause.verdict >= Verdict.STOP:
+            if cause.verdict == Verdict.FAULT:
                 self.stop_reason = cause.text
-                pattern = "fault" if cause.verdict == Verdict.FAULT else "stop"
-                text = cause.text + (". say go when ready" if cause.verdict == Verdict.FAULT else "")
-                self.interaction.say(text, PRIORITY_SAFETY, self.now_ns, key=cause.code)
-                self.interaction.vibrate(pattern, self.now_ns)
+                ia.stop_reason = cause.text
+                ia.say(cause.text + ". say go when ready", PRIORITY_SAFETY, now, key=cause.code, urgent=True)
+                ia.vibrate("fault", now)
+            elif cause.verdict >= Verdict.STOP:
+                self.stop_reason = cause.text
+                # the supervisor's stop takes effect this tick: no lead is possible
+                ia.announce_stop(cause.text, now, now)
             else:
-                self.interaction.say(cause.text, PRIORITY_NAVIGATION, self.now_ns, key=cause.code)
+                ia.say(cause.text, PRIORITY_NAVIGATION, now, key=cause.code)
 
     # ------------------------------------------------------------------ decide and act
     def decide(self, snap: Snapshot, a: Assessment) -> MotionCommand:
@@ -200,11 +276,17 @@ class GuideRobot:
         self.perception.update_motion(snap)
         if snap.new_frame and snap.frame is not None:
             self.last_percept = self.perception.process(snap.frame)
+            # moving people (issue 6): confirmed tracks of this frame, robot frame (what the sim scores)
+            self.last_percept.tracks = self.moving.process(snap.frame, self.perception.ego)
         if self.mode != Mode.GUIDING:
             self.guidance.hold()
             return ZERO
         d = self.guidance.step(self.now_ns, self.last_percept, self.perception.pose_now(self.now_ns),
                                snap.cane, self.perception.ego.speed_mps)
+        # moving people (issue 6): a person on a collision course caps guidance's speed (wait / yield)
+        y = self.yielding.apply(self.now_ns, self.moving.tracks, d.v_mps, d.omega_rps)
+        if y.yielding:
+            return MotionCommand(y.v_mps, y.omega_rps, y.reason)
         return MotionCommand(d.v_mps, d.omega_rps, d.reason)
 
     def act(self, command: MotionCommand) -> None:
@@ -222,7 +304,7 @@ class GuideRobot:
                 self.hal.drive.set_wheel_velocities(*self.wheel_cmd_rps)
         except DeviceError as exc:
             log.error("drive command failed: %s", exc)
-            self.emit("device-error", role="drive", error=str(exc))
+            self._command_failed("drive", exc)
 
     def safe_stop(self) -> None:
         """Drive stopped, haptic off. Called in the loop's finally before devices close."""

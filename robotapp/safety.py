@@ -39,8 +39,8 @@ class SafetyConfig:
     frozen_frames: int = setting(6, ge=2, doc="bit-identical frames in a row: the camera is frozen")
     garbage_min_std: float = setting(1.5, ge=0, doc="a frame flatter than this (grey levels) is garbage")
     encoder_jump_factor: float = setting(3.0, gt=1, doc="an encoder step this many times the wheel limit is a glitch")
-    gyro_stuck_samples: int = setting(30, ge=3, doc="bit-identical gyro samples in a row (a live sensor always "
-                                                    "shows noise in its last bits)")
+    gyro_stuck_ms: float = setting(300.0, gt=0, doc="bit-identical gyro samples this long (a live sensor always "
+                                                   "shows noise in its last bits)")
     gyro_disagree_rps: float = setting(0.8, gt=0, doc="mean gyro - wheel yaw rate that is a fault")
     gyro_noise_rps: float = setting(0.3, gt=0, doc="rms of gyro - wheel yaw rate that is a fault")
     gyro_residual_tau_ms: float = setting(300.0, gt=0, doc="time constant of the gyro residual statistics")
@@ -124,7 +124,8 @@ class Supervisor:
         self._enc_glitch = False
         self._gyro_prev: tuple | None = None
         self._gyro_seq: int | None = None
-        self._gyro_same = 0
+        self._gyro_same_since = 0
+        self._gyro_same_ms = 0.0
         self._gyro_res_mean = 0.0
         self._gyro_res_sq = 0.0
         self._gyro_res_t_ns: int | None = None
@@ -204,8 +205,10 @@ class Supervisor:
         if g.seq == self._gyro_seq:
             return self._gyro_verdict()
         key = (g.yaw_rate_rps, g.rates_rps, g.accel_mps2)
-        self._gyro_same = self._gyro_same + 1 if key == self._gyro_prev else 0
+        if key != self._gyro_prev:
+            self._gyro_same_since = g.t_ns      # the first sample of a (possibly) repeating run
         self._gyro_prev, self._gyro_seq = key, g.seq
+        self._gyro_same_ms = (g.t_ns - self._gyro_same_since) / 1e6
         wheel_yaw = self._wheel_yaw_rate(snap)
         if wheel_yaw is not None:
             # Exponential mean and mean square of the residual against the wheels: a bias shows
@@ -220,7 +223,7 @@ class Supervisor:
 
     def _gyro_verdict(self) -> Cause | None:
         c = self.config
-        if self._gyro_same + 1 >= c.gyro_stuck_samples:
+        if self._gyro_same_ms >= c.gyro_stuck_ms:
             return Cause("gyro-stuck", "the gyro is stuck", Verdict.FAULT)
         if abs(self._gyro_res_mean) > c.gyro_disagree_rps:
             return Cause("gyro-disagrees", "the gyro disagrees with the wheels", Verdict.FAULT)

@@ -3,8 +3,9 @@
 The only robotapp module that reads the world (hal.extras["world"]); the robot itself never
 does. What it reads from the robot, all optional (null in the report while absent):
 - robot.last_percept.frame_seq, .depth_points ((N, 3) x_px, y_px, z_m in that camera frame),
-  .x, .y, .u, .v (flow vectors, px), .flow_backend, .tracks (each with bbox_px (x0, y0, x1, y1)
-  or x_px/y_px), .ground_speed_mps, .safety_histogram, .heading_rad;
+  .x, .y, .u, .v (flow vectors, px), .flow_backend, .tracks (each with position_m (x, y), the
+  object's centre on the floor in the robot frame of that frame, and optionally confirmed; see
+  "moving-object scoring" below), .ground_speed_mps, .safety_histogram, .heading_rad;
 - robot.events (dicts with t_s and kind), robot.mode, robot.command, robot.last_snapshot.
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from hal.board import build_hal
 from hal.sim.render import PERSON_ID0
 from hal.sim.scenario import Fault
+from hal.sim.world import DRIVE_DEAD_FAULTS
 from robotapp.app import App
 from robotapp.config import load_board
 
@@ -29,11 +31,14 @@ from robotapp.config import load_board
 FAULT_CAUSES = {
     "camera-freeze": ("camera-",), "camera-stall": ("camera-",), "camera-disconnect": ("camera-",),
     "camera-garbage": ("camera-",),
-    "encoder-stuck": ("drive-", "encoder-", "wheel-stall", "gyro-disagrees"),
+    "encoder-stuck": ("drive-", "encoder-", "wheel-stall", "gyro-disagrees", "gyro-noisy"),
     "encoder-glitch": ("drive-", "encoder-"), "drive-disconnect": ("drive-",),
     "gyro-stuck": ("gyro-",), "gyro-noise": ("gyro-",), "gyro-disconnect": ("gyro-",),
     "grip-release": ("grip-",), "cane-disconnect": ("cane-",),
     "slip": ("slip", "wheel-", "ground-"), "battery-low": ("battery-",), "loop-stall": ("loop-",),
+    "i2c-error": ("gyro-", "cane-", "haptic-", "battery-"), "serial-garbage": ("drive-", "gps-"),
+    "servo-timeout": ("drive-",), "heartbeat-loss": ("drive-",), "asr-crash": ("speech_in-",),
+    "tts-fail": ("speech_out-",),
 }
 DEPTH_RANGE_M = (0.5, 4.0)
 MAX_DEPTH_SAMPLES = 2_000_000
@@ -59,12 +64,8 @@ class _Scores:
     depth_n: int = 0
     flow_points: list = field(default_factory=list)
     flow_backend: Any = None
-    tp: int = 0
-    fp: int = 0
-    fn: int = 0
-    frames_with_person: int = 0
-    frames_detected: int = 0
-    tracks_seen: bool = False
+    moving: "MovingScore" = field(default_factory=lambda: MovingScore())
+    person_clearance_m: float = math.inf
     gs_err: list = field(default_factory=list)
 
 
@@ -85,16 +86,6 @@ def _finite(v):
     return v
 
 
-def _track_centre(track) -> tuple[float, float] | None:
-    get = (lambda k: track.get(k)) if isinstance(track, dict) else (lambda k: getattr(track, k, None))
-    box = get("bbox_px")
-    if box is not None:
-        x0, y0, x1, y1 = box
-        return (x0 + x1) / 2, (y0 + y1) / 2
-    x, y = get("x_px"), get("y_px")
-    return None if x is None or y is None else (float(x), float(y))
-
-
 def person_boxes(truth) -> dict[int, tuple[int, int, int, int]]:
     """Visible people in a frame: object id -> pixel bbox (x0, y0, x1, y1)."""
     obj = truth.object_id
@@ -108,6 +99,133 @@ def person_boxes(truth) -> dict[int, tuple[int, int, int, int]]:
         if m.sum() >= PERSON_MIN_PIXELS:
             out[int(pid)] = (int(xs[m].min()), int(ys[m].min()), int(xs[m].max()), int(ys[m].max()))
     return out
+
+
+# ---------------------------------------------------------------- moving-object scoring
+# Issue 6 / seed 004's counting. Per camera frame, the robot's confirmed tracks (their
+# position_m: the object's centre on the floor, robot frame of that frame) are matched to the
+# people present at the frame's capture time (true centre in the robot frame of that
+# instant) by the Hungarian method on Euclidean floor distance; a pair farther apart than
+# MOVING_GATE_M is no match.
+# - precision = matched confirmed tracks / all confirmed tracks, summed over frames (a track
+#   matched to any person, at any range, moving or standing, is a true positive);
+# - a person *counts* at a frame when it moves faster than MOVING_MIN_SPEED_MPS, its centre
+#   is within MOVING_RANGE_M of the robot (the wheel axle's centre) and it is in view: its
+#   centre ahead of the camera inside the horizontal field of view and at least
+#   PERSON_MIN_PIXELS of it visible (not hidden behind something);
+# - recall = people that counted at some frame and were matched at least once at a frame
+#   where they counted / people that counted at some frame;
+# - frame_recall = counted (person, frame) pairs that were matched / all counted pairs;
+#   false_negatives = counted pairs that were not matched.
+MOVING_GATE_M = 0.8
+MOVING_RANGE_M = 5.0
+MOVING_MIN_SPEED_MPS = 0.2
+MOVING_SPEED_DT_S = 0.05        # a person's speed: central difference of its path over +-this
+
+
+@dataclass(frozen=True)
+class PersonTruth:
+    pid: int
+    position_m: tuple[float, float]     # robot frame at the frame's capture time
+    counted: bool                       # moving, within range, in view: counts for recall
+
+
+def _track_position(track) -> tuple[float, float] | None:
+    get = (lambda k: track.get(k)) if isinstance(track, dict) else (lambda k: getattr(track, k, None))
+    confirmed = get("confirmed")
+    if confirmed is not None and not confirmed:
+        return None
+    pos = get("position_m")
+    return None if pos is None else (float(pos[0]), float(pos[1]))
+
+
+def match_tracks(track_xy, person_xy, gate_m: float = MOVING_GATE_M) -> list[tuple[int, int]]:
+    """Hungarian assignment of tracks to people on floor distance; pairs within gate_m."""
+    from scipy.optimize import linear_sum_assignment
+    a = np.asarray(track_xy, float).reshape(-1, 2)
+    b = np.asarray(person_xy, float).reshape(-1, 2)
+    if not len(a) or not len(b):
+        return []
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    cost = np.where(d <= gate_m, d, 1e6)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(i), int(j)) for i, j in zip(rows, cols) if d[i, j] <= gate_m]
+
+
+def people_truth(world, truth, cam) -> list[PersonTruth]:
+    """Every person present at the frame's capture time (truth.t_ns), in the robot frame of
+    that instant (truth.pose), and whether it counts for recall (moving, within range, in
+    view of the camera `cam`: CameraSettings)."""
+    half_fov = math.atan2(cam.width / 2, cam.fx_px)
+    x, y, yaw = truth.pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    dt_ns = int(MOVING_SPEED_DT_S * 1e9)
+    now = world.person_positions(truth.t_ns)
+    before = world.person_positions(truth.t_ns - dt_ns)
+    after = world.person_positions(truth.t_ns + dt_ns)
+    obj = truth.object_id
+    ids, counts = np.unique(obj[obj >= PERSON_ID0], return_counts=True)
+    pixels = {int(i): int(n) for i, n in zip(ids, counts)}
+    out = []
+    for pid, pos in now.items():
+        dx, dy = float(pos[0]) - x, float(pos[1]) - y
+        xr, yr = c * dx + s * dy, -s * dx + c * dy
+        a, b = before.get(pid), after.get(pid)
+        span = (a is not None) + (b is not None)
+        a = pos if a is None else a
+        b = pos if b is None else b
+        speed = float(np.hypot(*(np.asarray(b, float) - np.asarray(a, float)))) / (span * MOVING_SPEED_DT_S) if span else 0.0
+        bearing = math.atan2(yr - cam.mount_y_m, xr - cam.mount_x_m)
+        in_view = (xr > cam.mount_x_m and abs(bearing) <= half_fov
+                   and pixels.get(int(pid), 0) >= PERSON_MIN_PIXELS)
+        counted = speed > MOVING_MIN_SPEED_MPS and math.hypot(xr, yr) <= MOVING_RANGE_M and in_view
+        out.append(PersonTruth(int(pid), (xr, yr), counted))
+    return out
+
+
+@dataclass
+class MovingScore:
+    """Accumulates the moving-object scores frame by frame (see the definitions above)."""
+    gate_m: float = MOVING_GATE_M
+    frames: int = 0
+    tp: int = 0
+    fp: int = 0
+    pairs: int = 0
+    pairs_matched: int = 0
+    counted_people: set = field(default_factory=set)
+    detected_people: set = field(default_factory=set)
+
+    def add_frame(self, tracks, people: list[PersonTruth]) -> list[tuple[int, int]]:
+        """tracks: the robot's tracks of one frame (unconfirmed ones are ignored); returns
+        the matched (track index among the confirmed ones, person index) pairs."""
+        self.frames += 1
+        xy = [q for q in (_track_position(t) for t in tracks) if q is not None]
+        pairs = match_tracks(xy, [p.position_m for p in people], self.gate_m)
+        matched = {j for _, j in pairs}
+        self.tp += len(pairs)
+        self.fp += len(xy) - len(pairs)
+        for j, person in enumerate(people):
+            if not person.counted:
+                continue
+            self.counted_people.add(person.pid)
+            self.pairs += 1
+            if j in matched:
+                self.pairs_matched += 1
+                self.detected_people.add(person.pid)
+        return pairs
+
+    def report(self) -> dict:
+        if not self.frames:
+            return {"true_positives": None, "false_positives": None, "false_negatives": None,
+                    "precision": None, "recall": None, "frame_recall": None,
+                    "people_counted": None, "people_detected": None, "pairs_counted": None, "gate_m": self.gate_m}
+        n_c = len(self.counted_people)
+        return {"true_positives": self.tp, "false_positives": self.fp, "false_negatives": self.pairs - self.pairs_matched,
+                "precision": self.tp / (self.tp + self.fp) if self.tp + self.fp else None,
+                "recall": len(self.detected_people) / n_c if n_c else None,
+                "frame_recall": self.pairs_matched / self.pairs if self.pairs else None,
+                "people_counted": n_c, "people_detected": len(self.detected_people),
+                "pairs_counted": self.pairs, "gate_m": self.gate_m}
 
 
 class SimRun:
@@ -131,6 +249,7 @@ class SimRun:
         self._last_video_seq = None
         self._video = None
         self._wall0 = time.perf_counter()
+        self._last_gs_t_ns: int | None = None
         self._next_progress = 0.0
         self.loop_report = None
 
@@ -141,6 +260,8 @@ class SimRun:
         if p is not None and getattr(p, "frame_seq", None) != self._last_percept_seq:
             self._last_percept_seq = getattr(p, "frame_seq", None)
             self._score_percept(p)
+        self._score_ground_speed(robot)
+        self._person_clearance()
         if self.opts.video:
             self._video_frame(robot)
         if self.opts.progress:
@@ -169,34 +290,20 @@ class SimRun:
             s.depth_n += len(rel)
         tracks = getattr(p, "tracks", None)
         if tracks is not None and truth is not None:
-            s.tracks_seen = True
-            boxes = person_boxes(truth)
-            matched = set()
-            for tr in tracks:
-                c = _track_centre(tr)
-                hit = None
-                if c is not None:
-                    for pid, (x0, y0, x1, y1) in boxes.items():
-                        if pid not in matched and x0 - 10 <= c[0] <= x1 + 10 and y0 - 10 <= c[1] <= y1 + 10:
-                            hit = pid
-                            break
-                if hit is None:
-                    s.fp += 1
-                else:
-                    matched.add(hit)
-                    s.tp += 1
-            s.fn += len(boxes) - len(matched)
-            if boxes:
-                s.frames_with_person += 1
-                s.frames_detected += bool(matched)
-        gs = getattr(p, "ground_speed_mps", None)
-        if gs is not None and truth is not None:
-            row = w.state_at(truth.t_ns)
-            gc = self.config.settings("ground_camera")
-            # the ground camera's speed over the ground: forward speed plus the turn's sweep
-            v_true = math.hypot(float(row[8]), float(row[9]) * (gc.mount_x_m if gc is not None else 0.0))
-            if v_true > 0.05:
-                s.gs_err.append(abs(float(gs) - v_true) / v_true)
+            s.moving.add_frame(tracks, self._people_truth(truth))
+
+    def _score_ground_speed(self, robot) -> None:
+        """Each new estimate of the robot's forward speed over the ground against the truth at
+        the time the estimate stands for (its capture time less the filter's stated lag): a
+        causal filter lags, and scoring it against the instantaneous speed would measure the lag."""
+        gs = getattr(robot, "ground_speed", None)
+        if gs is None or gs.t_ns == self._last_gs_t_ns:
+            return
+        self._last_gs_t_ns = gs.t_ns
+        row = self.world.state_at(gs.t_ns - int(gs.latency_s * 1e9))
+        v_true = float(row[8])
+        if abs(v_true) > 0.05:
+            self.scores.gs_err.append(abs(gs.speed_mps - v_true) / abs(v_true))
 
     def _progress(self, robot) -> None:
         wall = time.perf_counter() - self._wall0
@@ -318,14 +425,26 @@ class SimRun:
         }
 
     def _moving(self) -> dict:
-        s = self.scores
-        if not s.tracks_seen:
-            return {"true_positives": None, "false_positives": None, "false_negatives": None,
-                    "precision": None, "recall": None, "frame_recall": None}
-        return {"true_positives": s.tp, "false_positives": s.fp, "false_negatives": s.fn,
-                "precision": s.tp / (s.tp + s.fp) if s.tp + s.fp else None,
-                "recall": s.tp / (s.tp + s.fn) if s.tp + s.fn else None,
-                "frame_recall": s.frames_detected / s.frames_with_person if s.frames_with_person else None}
+        out = self.scores.moving.report()
+        c = self.scores.person_clearance_m
+        out["min_person_clearance_m"] = round(c, 4) if math.isfinite(c) else None
+        return out
+
+    def _person_clearance(self) -> None:
+        """The smallest distance between the robot's footprint and any person, per tick."""
+        from hal.sim import geometry
+        w = self.world
+        cs, rs = w._people_now()[:2]
+        if not len(cs):
+            return
+        c, s_ = math.cos(w.yaw), math.sin(w.yaw)
+        off = w.footprint_offset_m
+        d, _ = geometry.rect_clearance(w.x + c * off, w.y + s_ * off, w.yaw, w.drive.footprint_length_m / 2,
+                                       w.drive.footprint_width_m / 2, np.zeros((0, 2)), np.zeros((0, 2)), cs, rs)
+        self.scores.person_clearance_m = min(self.scores.person_clearance_m, float(d))
+
+    def _people_truth(self, truth) -> list["PersonTruth"]:
+        return people_truth(self.world, truth, self.config.settings("camera"))
 
     def _faults(self, events: list[dict]) -> list[dict]:
         w = self.world
@@ -346,7 +465,12 @@ class SimRun:
                     detected = e["t_s"]
                     break
                 prev = causes
-            stopped = next((t for t in zero_times if detected is not None and t >= detected - 1e-9), None)
+            # event times are rounded to 0.1 ms: compare within that
+            stopped = next((t for t in zero_times if detected is not None and t >= detected - 1e-4), None)
+            if f.kind in DRIVE_DEAD_FAULTS and detected is not None:
+                # No command reaches a dead motor bus: the controller's watchdog holds the wheels
+                # at zero from the injection on (hal/sim/world.py), so they are stopped at detection.
+                stopped = detected if stopped is None else min(stopped, detected)
             out.append({"kind": f.kind, "injected_s": round(injected, 4),
                         "duration_s": round((f.end_ns - f.start_ns) / 1e9, 4),
                         "detected_s": detected, "stopped_s": round(stopped, 4) if stopped is not None else None})

@@ -28,6 +28,12 @@ class RingStats:
     def window(self) -> np.ndarray:
         return self._buf[: min(self._n, len(self._buf))]
 
+    def last(self, k: int) -> np.ndarray:
+        """The last k values (at most the window), oldest first."""
+        k = min(k, self._n, len(self._buf))
+        idx = (np.arange(self._n - k, self._n)) % len(self._buf)
+        return self._buf[idx]
+
     def percentile(self, q: float) -> float | None:
         """q in 0..100 over the last `window` values; None when empty."""
         w = self.window()

@@ -7,7 +7,7 @@ cd "$ROOT"
 PY="${PYTHON:-python3}"
 
 # Debian packages the runs need (binary name -> package).
-declare -A DEB_FOR=( [espeak-ng]=espeak-ng [sox]=sox [ffmpeg]=ffmpeg )
+declare -A DEB_FOR=( [espeak-ng]=espeak-ng [sox]=sox [ffmpeg]=ffmpeg [aplay]=alsa-utils [arecord]=alsa-utils )
 need_deb() {
   local missing=()
   for bin in "$@"; do
@@ -28,7 +28,14 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 VPY="$ROOT/.venv/bin/python"
-stamp_inputs() { cat pyproject.toml setup.py robotapp/flow/*.c robotapp/flow/*.h 2>/dev/null | sha256sum | cut -c1-16; }
+# what the install depends on: the project files and the C sources of the flow kernel
+stamp_inputs() {
+  local files=(pyproject.toml setup.py)
+  shopt -s nullglob
+  files+=(robotapp/flow/*.c robotapp/flow/*.h)
+  shopt -u nullglob
+  cat "${files[@]}" | sha256sum | cut -c1-16
+}
 STAMP=".venv/.robotapp-installed-$(stamp_inputs)"
 if [ ! -f "$STAMP" ]; then
   echo "installing robotapp into .venv" >&2

@@ -340,6 +340,8 @@ class MockSpeechOut:
         self.clock = ctx.clock
         self.settings = settings
         self.spoken = History()     # (t_ns, (text, priority))
+        self.volumes = History()    # (t_ns, volume 0..1)
+        self.volume = settings.volume
         self._until_ns = 0
         self._priority = PRIORITY_INFO
         self.closed = False
@@ -353,6 +355,10 @@ class MockSpeechOut:
 
     def is_speaking(self) -> bool:
         return self.clock.now_ns() < self._until_ns
+
+    def set_volume(self, level: float) -> None:
+        self.volume = min(1.0, max(0.0, float(level)))
+        self.volumes.append(self.clock.now_ns(), self.volume)
 
     def cancel(self) -> None:
         self._until_ns = 0

@@ -257,6 +257,9 @@ class ReplaySpeechOut(_ReplayInput, _ReplayOutput):
     def cancel(self) -> None:
         self._command("cancel")
 
+    def set_volume(self, level: float) -> None:
+        self._command("set_volume", level=level)
+
     def texts(self) -> list[str]:
         return [p["text"] for t, _lt, p in self._out if t == self.topic and p["action"] == "say"]
 

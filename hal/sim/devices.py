@@ -475,6 +475,10 @@ class SimSpeechOut:
     def is_speaking(self) -> bool:
         return self.clock.now_ns() < self._until_ns
 
+    def set_volume(self, level: float) -> None:
+        raise_bus_fault(self.world, "speech_out", self.clock.now_ns())
+        self.volume = min(1.0, max(0.0, float(level)))
+
     def cancel(self) -> None:
         self._until_ns = 0
 

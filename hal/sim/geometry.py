@@ -17,6 +17,8 @@ from hal.sim.scenario import Scenario
 
 FLOOR_CELL_M = 0.05
 
+MAX_EXTENT_M = 2000.0     # a building or a street: a larger world is a typo, not a scenario
+
 
 @dataclass
 class StaticGeometry:
@@ -152,6 +154,10 @@ def build(sc: Scenario) -> StaticGeometry:
     allp = np.vstack([p for p in pts_all if len(p)])
     xmin, ymin = allp.min(axis=0) - 3.0
     xmax, ymax = allp.max(axis=0) + 3.0
+    if not (np.all(np.isfinite(allp)) and xmax - xmin <= MAX_EXTENT_M and ymax - ymin <= MAX_EXTENT_M):
+        raise ConfigError(sc.path or "<scenario>", "(extent)",
+                          f"expected the scenario within {MAX_EXTENT_M:g} x {MAX_EXTENT_M:g} m, "
+                          f"got {xmax - xmin:.6g} x {ymax - ymin:.6g} m")
     floor_textures = [sc.floor.texture] + [r.texture for r in sc.floor.regions]
     nx = int(math.ceil((xmax - xmin) / FLOOR_CELL_M))
     ny = int(math.ceil((ymax - ymin) / FLOOR_CELL_M))

@@ -26,6 +26,8 @@ FAULT_KINDS = ("camera-freeze", "camera-stall", "camera-disconnect", "camera-gar
                "i2c-error", "serial-garbage", "servo-timeout", "heartbeat-loss", "asr-crash", "tts-fail")
 FaultKind = Literal[FAULT_KINDS]  # type: ignore[valid-type]
 
+MAX_COORD_M = 1000.0     # every coordinate of a scenario lies within this of the origin
+
 
 def _check_points(points, what: str, min_len: int = 2) -> None:
     if len(points) < min_len:
@@ -34,8 +36,8 @@ def _check_points(points, what: str, min_len: int = 2) -> None:
 
 @dataclass(frozen=True)
 class FloorRegion:
-    min_xy: tuple[float, float] = required(doc="south-west corner, m")
-    max_xy: tuple[float, float] = required(doc="north-east corner, m")
+    min_xy: tuple[float, float] = required(ge=-MAX_COORD_M, le=MAX_COORD_M, doc="south-west corner, m")
+    max_xy: tuple[float, float] = required(ge=-MAX_COORD_M, le=MAX_COORD_M, doc="north-east corner, m")
     texture: Texture = setting("tiles")
 
     def __post_init__(self):
@@ -64,7 +66,7 @@ class Light:
 
 @dataclass(frozen=True)
 class Wall:
-    points: tuple[tuple[float, float], ...] = required(doc="polyline, m")
+    points: tuple[tuple[float, float], ...] = required(ge=-MAX_COORD_M, le=MAX_COORD_M, doc="polyline, m")
     height_m: float = setting(2.5, gt=0, lt=50)
     texture: Texture = setting("paint")
     closed: bool = setting(False, doc="join the last point to the first")
@@ -72,6 +74,10 @@ class Wall:
 
     def __post_init__(self):
         _check_points(self.points, "points")
+        pts = list(self.points) + ([self.points[0]] if self.closed else [])
+        for i, (a, b) in enumerate(zip(pts, pts[1:])):
+            if math.hypot(b[0] - a[0], b[1] - a[1]) < 0.01:
+                raise ValueError(f"points[{i + 1}]: expected a point at least 1 cm from the one before")
 
 
 @dataclass(frozen=True)
@@ -84,8 +90,8 @@ class Doorway:
 
 @dataclass(frozen=True)
 class Box:
-    center: tuple[float, float] = required()
-    size: tuple[float, float] = required(gt=0, doc="length along yaw, width, m")
+    center: tuple[float, float] = required(ge=-MAX_COORD_M, le=MAX_COORD_M)
+    size: tuple[float, float] = required(ge=0.01, le=MAX_COORD_M, doc="length along yaw, width, m (at least 1 cm)")
     yaw_deg: float = setting(0.0)
     height_m: float = setting(0.8, gt=0, lt=50)
     texture: Texture = setting("cardboard")
@@ -94,7 +100,7 @@ class Box:
 
 @dataclass(frozen=True)
 class Cylinder:
-    center: tuple[float, float] = required()
+    center: tuple[float, float] = required(ge=-MAX_COORD_M, le=MAX_COORD_M)
     radius_m: float = setting(0.2, gt=0.01, lt=10)
     height_m: float = setting(0.9, gt=0, lt=50)
     texture: Texture = setting("metal")
@@ -103,7 +109,7 @@ class Cylinder:
 
 @dataclass(frozen=True)
 class Person:
-    waypoints: tuple[tuple[float, ...], ...] = required(doc="[x, y] or [x, y, pause_s] each")
+    waypoints: tuple[tuple[float, ...], ...] = required(ge=-MAX_COORD_M, le=MAX_COORD_M, doc="[x, y] or [x, y, pause_s] each")
     speed_mps: float = setting(1.2, gt=0, lt=5)
     start_s: float = setting(0.0, ge=0)
     radius_m: float = setting(0.22, gt=0.05, lt=1)
@@ -138,7 +144,7 @@ class Intruders:
 
 @dataclass(frozen=True)
 class RobotStart:
-    start: tuple[float, float] = setting((0.0, 0.0))
+    start: tuple[float, float] = setting((0.0, 0.0), ge=-MAX_COORD_M, le=MAX_COORD_M)
     yaw_deg: float = setting(0.0)
 
 

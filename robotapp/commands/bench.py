@@ -9,6 +9,7 @@ BENCHES = {
     "flow": "robotapp.flow.bench",
     "tick": "robotapp.perception.bench_tick",
     "ground-speed": "robotapp.perception.bench_ground_speed",
+    "soak": "robotapp.bench_soak",
 }
 
 

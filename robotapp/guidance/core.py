@@ -42,10 +42,12 @@ class Guidance:
         self._last_ns: int | None = None
         self._blocked_since: int | None = None
         self._blocked_turned = False
+        self._look_side: float | None = None           # the side the last look turned to
         self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
         self._warned: dict[str, bool] = {}
         self._ttt = np.array([np.nan, np.nan, np.nan])
         self.last_reason = ""
+        self.last_limits = (0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------ commands (voice hooks)
     def set_mode(self, mode: str, now_ns: int = 0) -> None:
@@ -132,6 +134,8 @@ class Guidance:
                 self.target_heading_rad = heading
                 omega_extra = -gc.balance_gain * sig.control
                 rel, clear, reason = 0.0, clear_ahead, "corridor"
+                seen = self.free.seen(getattr(percept, "free_points", None), 0.0)
+                seen = clear if seen is None else min(clear, seen)
                 self.free.reset()
             else:
                 choice = self.free.choose(percept, goal_rel, prev_rel, v_meas_mps)
@@ -139,21 +143,48 @@ class Guidance:
         else:
             choice = self.free.choose(percept, goal_rel, prev_rel, v_meas_mps)
         if choice is not None:
-            if not choice.safe:
+            # truly blocked; and once blocked, blocked until a way is safe again (hysteresis: a
+            # flickering view must not reset the wait-and-look every other frame)
+            if not choice.safe and (choice.clearance_m < gc.stop_distance_m + gc.creep_room_m
+                                    or self._blocked_since is not None):
                 return self._blocked(now_ns, dt, percept, heading)
-            rel, clear = choice.heading_rel_rad, choice.clearance_m
+            rel, clear, seen = choice.heading_rel_rad, choice.clearance_m, choice.speed_clearance_m
             new_target = wrap_angle(heading + rel)
-            rel = self._announce(now_ns, new_target, heading, prev_rel, percept)
+            if choice.safe:
+                rel = self._announce(now_ns, new_target, heading, prev_rel, percept)
+            else:                                 # tight: keep moving slowly toward the most open way
+                self._pending = None
+                self.target_heading_rad = new_target
+                reason = "creeping"
+        if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe):
+            self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False
+        if choice is None or choice.safe:
+            self._look_side = None
         err = rel
         omega = gc.heading_gain_per_s * err + omega_extra
-        room = max(0.0, clear - gc.stop_distance_m)
-        v = min(pace, room / gc.slow_ttc_s, math.sqrt(2 * gc.max_decel_mps2 * room))
+        room = max(0.0, clear - gc.stop_distance_m)              # to the first obstacle
+        reach = max(0.0, min(clear, seen) - gc.stop_distance_m)  # ... or to the end of the floor seen free
+        # slow as the time to the stop distance falls (seed 000), and never faster than the
+        # robot could stop comfortably within the floor it has seen free
+        v = min(pace, room / gc.slow_ttc_s, math.sqrt(2 * gc.max_decel_mps2 * room),
+                math.sqrt(2 * gc.comfort_decel_mps2 * reach))
+        self.last_limits = (pace, room, reach)
         v *= max(0.3, math.cos(min(abs(err), math.pi / 2)))      # slow while turning hard
         if v < gc.min_speed_mps:
-            v = gc.min_speed_mps if room > 0.1 else 0.0
+            # keep moving slowly (flow needs motion to see) while there is room at all
+            v = gc.min_speed_mps if room >= gc.creep_room_m - 1e-9 else 0.0
         return self._out(v, omega, dt, reason)
+
+    def _relax_goal(self, heading: float, dt: float) -> None:
+        """The way the user wants to go follows the way the building lets them go: when the
+        robot has turned to follow a corridor or round a corner, that becomes the new
+        'straight on' after goal_relax_s (a voice turn sets it at once)."""
+        if self.goal_heading_rad is None or self._spin:
+            return
+        k = min(1.0, dt / self.gc.goal_relax_s)
+        self.goal_heading_rad = wrap_angle(self.goal_heading_rad + k * wrap_angle(heading - self.goal_heading_rad))
 
     def _announce(self, now_ns: int, new_target: float, heading: float, prev_rel: float, percept) -> float:
         """Turns are announced before they happen: a big new turn is said and vibrated, and
@@ -192,6 +223,12 @@ class Guidance:
             left = hist.column_range_m[ang > 0].sum()
             right = hist.column_range_m[ang < 0].sum()
             side = 1.0 if left >= right else -1.0
+            if self._look_side is not None and abs(left - right) < 0.2 * max(left + right, 1e-6):
+                side = self._look_side                   # no clear preference: keep looking the same way
+            off = wrap_angle(heading - self.goal_heading_rad) if self.goal_heading_rad is not None else 0.0
+            if abs(off) > math.radians(gc.look_max_off_goal_deg):
+                side = -math.copysign(1.0, off)          # do not turn the user around: look back toward the goal
+            self._look_side = side
             self.target_heading_rad = wrap_angle(heading + side * math.radians(gc.blocked_turn_deg))
             self._blocked_turned = True
             self._say("turning left to look" if side > 0 else "turning right to look", PRIORITY_NAVIGATION, now_ns, "look")

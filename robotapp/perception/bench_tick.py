@@ -1,5 +1,5 @@
 """`robotapp bench tick`: the time of every stage of a perception-and-guidance tick (flow,
-derotation, FOE, depth, map, histogram, decision) at QVGA and VGA for each flow method, on a
+aperture tensor, derotation (with the residual rotation from the flow), FOE, depth, map, histogram, decision) at QVGA and VGA for each flow method, on a
 synthetic textured wall approached on an arc. Medians over the frames after warm-up."""
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from robotapp.perception.params import PerceptionConfig
 from robotapp.perception.pipeline import Perception
 from robotapp.perception.synthetic import wall_sequence
 
-STAGES = ("flow_ms", "derotation_ms", "foe_ms", "depth_ms", "map_ms", "histogram_ms", "decision_ms", "total_ms")
+STAGES = ("flow_ms", "tensor_ms", "derotation_ms", "foe_ms", "depth_ms", "map_ms", "histogram_ms", "decision_ms", "total_ms")
 
 
 def run_one(method: str, width: int, height: int, frames: int) -> dict | None:

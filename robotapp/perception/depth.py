@@ -9,9 +9,17 @@ d1 the distances of a point to the FOE before and after, d1/d0 = Z0/(Z0 - Tz), s
 contact of the point measured now is tau = dt * d0 / (d1 - d0) and its depth along the
 base-frame axis is Z = tau * (Tz/dt), the TTC times the camera's forward speed from the
 encoders. Work is in undistorted pixels scaled isotropically by fx, so px thresholds hold.
+
+The aperture problem: on a straight edge or a striped texture (wood planks, tiles' grout,
+a skirting board) only the flow across the edge is measured; along it the matcher returns
+anything. With the local structure tensor M of the image (trace 1) the radial flow is the
+weighted least-squares fit s = (r' M f) / (r' M r) of the radial direction r to the flow f,
+which is the plain projection on textured points and the normal flow divided by the
+cosine on an edge; a point whose edge runs along its radial direction has no depth.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +69,72 @@ def derotate(cam: CameraModel, field: FlowField, R_c: np.ndarray):
     b = np.stack([x1, y1, np.ones_like(x1)], axis=1) @ R_c.T
     with np.errstate(divide="ignore", invalid="ignore"):
         return x0, y0, b[:, 0] / b[:, 2], b[:, 1] / b[:, 2]
+
+
+def structure_tensor(gray: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, half: int = 3) -> np.ndarray:
+    """(n,3) Mxx, Mxy, Myy of the image gradients (central differences) over a
+    (2 half + 1)^2 window at each point, normalised to trace 1 (isotropic texture:
+    diag(0.5, 0.5); a straight edge: g g'). Only the points' patches are touched."""
+    h, w = gray.shape
+    n = x_px.size
+    if n == 0:
+        return np.zeros((0, 3))
+    r = half + 1
+    xi = np.clip(np.round(x_px).astype(np.int64), r, w - 1 - r)
+    yi = np.clip(np.round(y_px).astype(np.int64), r, h - 1 - r)
+    off = np.arange(-r, r + 1)
+    patch = gray[(yi[:, None, None] + off[None, :, None]), (xi[:, None, None] + off[None, None, :])].astype(np.float32)
+    gx = patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2]
+    gy = patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1]
+    out = np.stack([(gx * gx).sum(axis=(1, 2)), (gx * gy).sum(axis=(1, 2)), (gy * gy).sum(axis=(1, 2))], axis=1).astype(np.float64)
+    tr = out[:, 0] + out[:, 2]
+    ok = tr > 1e-6
+    out[ok] /= tr[ok, None]
+    out[~ok] = (0.5, 0.0, 0.5)
+    return out
+
+
+def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    a = axis / np.linalg.norm(axis)
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
+
+
+def refine_rotation(px0: np.ndarray, py0: np.ndarray, x1: np.ndarray, y1: np.ndarray, f: float, w: np.ndarray,
+                    pred: tuple[float, float], axes: tuple[np.ndarray, ...], pc) -> np.ndarray:
+    """The rotation the gyro and odometry got wrong, from the flow itself. After derotation
+    the flow must be radial from the FOE that egomotion predicts (the direction of travel is
+    what odometry knows best); what crosses the radial direction is the rotation error (plus
+    noise and moving things). Robust least squares (Cauchy) for small angles about `axes`
+    (camera coordinates: the robot's vertical, the camera's x), with a prior toward zero.
+    Returns the angles (rad)."""
+    k = len(axes)
+    rx, ry = px0 - pred[0], py0 - pred[1]
+    d0 = np.hypot(rx, ry)
+    use = (d0 > 20.0) & (w > 0)
+    if use.sum() < pc.foe_min_vectors:
+        return np.zeros(k)
+    nx, ny = -ry[use] / d0[use], rx[use] / d0[use]
+    xs, ys = x1[use], y1[use]
+    b = np.stack([xs, ys, np.ones_like(xs)], axis=1)
+    # image motion (px) per radian about each axis: d/d(angle) of the projection of R b
+    J = []
+    for a in axes:
+        c = np.cross(np.broadcast_to(a, b.shape), b)
+        J.append(f * np.stack([c[:, 0] - xs * c[:, 2], c[:, 1] - ys * c[:, 2]], axis=1))
+    A = np.stack([nx[:, None] * j[:, 0:1] + ny[:, None] * j[:, 1:2] for j in J], axis=1)[:, :, 0]   # (m,k)
+    e0 = nx * (f * xs - px0[use]) + ny * (f * ys - py0[use])                                    # n . flow
+    ww = w[use]
+    sig = pc.flow_noise_px
+    delta = np.zeros(k)
+    prior = (sig / pc.rot_prior_rad) ** 2
+    for _ in range(4):
+        r = (e0 + A @ delta) / sig
+        wr = ww / (1.0 + (r / 2.0) ** 2)
+        H = (A * wr[:, None]).T @ A + prior * np.eye(k)
+        g = (A * wr[:, None]).T @ e0
+        delta = -np.linalg.solve(H, g)
+    return np.clip(delta, -pc.rot_max_rad, pc.rot_max_rad)
 
 
 def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarray, w: np.ndarray,
@@ -124,15 +198,29 @@ class DepthStage:
         dt = max((field.t1_ns - field.t0_ns) / 1e9, 1e-6)
         x0, y0, x1, y1 = derotate(cam, field, R_c)
         f = cam.fx
+        pred = self.predicted_foe_px(T_c)
+        w_foe = field.weight
+        if field.tensor is not None:              # edges constrain one flow component only
+            T = field.tensor
+            lam_min = 0.5 - np.sqrt(np.maximum(0.25 - (T[:, 0] * T[:, 2] - T[:, 1] ** 2), 0.0))
+            w_foe = w_foe * np.clip(2 * lam_min, 0.0, 1.0)
+        self.rotation_fix_rad = np.zeros(2)
+        if pred is not None and pc.rot_refine and n:
+            axes = (-cam.down_c, np.array([1.0, 0.0, 0.0]))   # the robot's yaw axis, the camera's pitch axis
+            delta = refine_rotation(x0 * f, y0 * f, x1, y1, f, w_foe, pred, axes, pc)
+            if np.any(delta != 0):
+                Rfix = _axis_rotation(axes[1], delta[1]) @ _axis_rotation(axes[0], delta[0])
+                R_c = Rfix @ R_c
+                x0, y0, x1, y1 = derotate(cam, field, R_c)
+                self.rotation_fix_rad = delta
         # isotropic px units around the principal point
         px0, py0, px1, py1 = x0 * f, y0 * f, x1 * f, y1 * f
         du, dv = px1 - px0, py1 - py0
         tick("derotation_ms")
-        pred = self.predicted_foe_px(T_c)
         foe = FoeEstimate(np.nan, np.nan, "none", 0.0, 0.0, n)
         if pred is not None:
             foe = FoeEstimate(pred[0], pred[1], "predicted", 0.0, 0.0, n)
-            ex, ey, spread, inl, ok = estimate_foe(px0, py0, du, dv, field.weight, pred, pc)
+            ex, ey, spread, inl, ok = estimate_foe(px0, py0, du, dv, w_foe, pred, pc)
             if (ok and spread >= pc.foe_min_spread and inl >= pc.foe_min_inliers
                     and np.hypot(ex - pred[0], ey - pred[1]) <= pc.foe_gate_px):
                 foe = FoeEstimate(ex, ey, "measured", min(1.0, spread * 2) * inl, inl, n)
@@ -149,23 +237,34 @@ class DepthStage:
             ex, ey = foe.x_px, foe.y_px
             rx, ry = px0 - ex, py0 - ey
             d0 = np.hypot(rx, ry)
+            M = field.tensor if field.tensor is not None else np.tile((0.5, 0.0, 0.5), (n, 1))
             with np.errstate(divide="ignore", invalid="ignore"):
                 ux, uy = rx / d0, ry / d0
-                radial = du * ux + dv * uy
-                across = np.abs(-du * uy + dv * ux)
+                a = M[:, 0] * ux * ux + 2 * M[:, 1] * ux * uy + M[:, 2] * uy * uy    # information along r
+                radial = (ux * (M[:, 0] * du + M[:, 1] * dv) + uy * (M[:, 1] * du + M[:, 2] * dv)) / a
+                ex_, ey_ = du - radial * ux, dv - radial * uy                      # residual across r
+                rMr = M[:, 0] * ex_ * ex_ + 2 * M[:, 1] * ex_ * ey_ + M[:, 2] * ey_ * ey_
+                across = np.sqrt(np.maximum(rMr, 0.0) / np.maximum(1.0 - a, 1e-3))
                 tau_frames = d0 / radial
                 ttc = tau_frames * dt
                 Zp = Tz * tau_frames                             # depth now, base orientation
             incons = across > pc.perp_tol_px + pc.perp_tol_rel * np.abs(radial)
-            near = d0 < pc.foe_exclusion_px                      # seed 001 section 8
-            weight = weight * d0 ** 2 / (d0 ** 2 + pc.foe_soft_px ** 2) * np.clip(radial / (4 * pc.flow_noise_px), 0, 1)
+            aperture = a < pc.aperture_min                       # the edge runs along the radial direction
+            # seed 001 section 8: near the FOE the radial flow is small and the depth is noise.
+            # The zone grows as the baseline shrinks: a point at foe_exclusion_range_m must move
+            # at least foe_exclusion_sigmas flow-noise units. (Gating on the measured flow alone
+            # would keep just the vectors that noise lengthened: too near, all of them.)
+            excl = max(pc.foe_exclusion_px, pc.foe_exclusion_sigmas * pc.flow_noise_px * pc.foe_exclusion_range_m / Tz)
+            near = d0 < excl
+            gain = np.sqrt(np.clip(a, 1e-3, 1.0) / 0.5)           # radial noise ~ flow noise / sqrt(2a)
+            weight = weight * d0 ** 2 / (d0 ** 2 + pc.foe_soft_px ** 2) * np.clip(radial * gain / (4 * pc.flow_noise_px), 0, 1)
             # 3D point now (base orientation, relative to the newest camera), then the newest camera's frame
             P = np.stack([Zp * x1, Zp * y1, Zp], axis=1)
             with np.errstate(invalid="ignore"):
                 P1 = P @ R_c                                     # = (R_c^T P^T)^T
                 height = cam.height_m - P @ cam.down_c
             depth = P1[:, 2]
-            ok = (~near) & (~incons) & (radial >= pc.min_radial_px) & np.isfinite(depth)
+            ok = (~near) & (~incons) & (~aperture) & (radial * gain >= pc.min_radial_px) & np.isfinite(depth)
             ok &= (depth >= pc.min_range_m) & (depth <= pc.max_range_m)
             valid = ok & trust_depth
             # the floor's flow, predicted from the camera height, pitch and egomotion

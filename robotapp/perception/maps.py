@@ -12,48 +12,88 @@ import numpy as np
 
 
 class ObstacleMemory:
-    """A bounded ring of obstacle points in the odometry frame. Points out of view are kept
-    for `memory_s` (the robot passes beside what it saw); points in view only for
-    `memory_in_view_s` while fresh depth arrives (what moved away is forgotten)."""
+    """Obstacle evidence in the odometry frame, in cells of `cell_m` (bounded: at most
+    `capacity` cells, the oldest replaced first). Each cell keeps where its points lie, how
+    many frames saw it and when last. Cells out of view are kept for `memory_s` (the robot
+    passes beside what it saw); in view only for `memory_in_view_s` while fresh depth arrives
+    (what moved away is forgotten). Temporal filtering: a cell counts as an obstacle once
+    `min_frames` frames saw it; a mismatched vector rarely lands in the same place twice, a
+    real surface does frame after frame."""
 
-    def __init__(self, capacity: int, memory_s: float, in_view_s: float):
-        self.xy = np.full((capacity, 2), np.nan)
-        self.t_ns = np.zeros(capacity, np.int64)
+    def __init__(self, capacity: int, memory_s: float, in_view_s: float, cell_m: float = 0.15,
+                 min_frames: int = 2):
         self.capacity = capacity
         self.memory_ns = int(memory_s * 1e9)
         self.in_view_ns = int(in_view_s * 1e9)
+        self.cell_m = cell_m
+        self.min_frames = min_frames
+        self.xy = np.full((capacity, 2), np.nan)
+        self.t_ns = np.zeros(capacity, np.int64)
+        self.frames = np.zeros(capacity, np.int32)
+        self.key = np.zeros(capacity, np.int64)
+        self._slot: dict[int, int] = {}
         self._i = 0
 
     def clear(self) -> None:
         self.xy[:] = np.nan
+        self.frames[:] = 0
+        self._slot.clear()
+
+    def _keys(self, xy: np.ndarray) -> np.ndarray:
+        ij = np.floor(xy / self.cell_m).astype(np.int64)
+        return ((ij[:, 0] & 0xFFFFFFF) << 28) | (ij[:, 1] & 0xFFFFFFF)
 
     def add(self, xy_odom: np.ndarray, t_ns: int) -> None:
-        n = len(xy_odom)
-        if n == 0:
+        xy_odom = xy_odom[np.isfinite(xy_odom).all(axis=1)] if len(xy_odom) else xy_odom
+        if len(xy_odom) == 0:
             return
-        if n > self.capacity:
-            xy_odom = xy_odom[-self.capacity:]
-            n = self.capacity
-        idx = (self._i + np.arange(n)) % self.capacity
-        self.xy[idx] = xy_odom
-        self.t_ns[idx] = t_ns
-        self._i = (self._i + n) % self.capacity
+        keys = self._keys(xy_odom)
+        ukeys, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+        mean = np.zeros((ukeys.size, 2))
+        np.add.at(mean, inv, xy_odom)
+        mean /= cnt[:, None]
+        for k, m in zip(ukeys.tolist(), mean):
+            j = self._slot.get(k)
+            if j is not None and np.isfinite(self.xy[j, 0]):
+                self.xy[j] += 0.3 * (m - self.xy[j])
+                self.frames[j] += 1
+                self.t_ns[j] = t_ns
+                continue
+            j = self._i
+            self._i = (self._i + 1) % self.capacity
+            if np.isfinite(self.xy[j, 0]):
+                self._slot.pop(int(self.key[j]), None)
+            self.xy[j] = m
+            self.frames[j] = 1
+            self.t_ns[j] = t_ns
+            self.key[j] = k
+            self._slot[k] = j
 
     def expire(self, now_ns: int, pose: tuple[float, float, float], half_fov_rad: float,
                view_range_m: float, fresh: bool, cam_x_m: float) -> None:
-        alive = np.isfinite(self.xy[:, 0])
-        age = now_ns - self.t_ns
-        dead = alive & (age > self.memory_ns)
+        idx = np.nonzero(np.isfinite(self.xy[:, 0]))[0]
+        if idx.size == 0:
+            return
+        age = now_ns - self.t_ns[idx]
+        dead = age > self.memory_ns
         if fresh:
-            r = to_robot(self.xy, pose)
+            r = to_robot(self.xy[idx], pose)
             bearing = np.arctan2(r[:, 1], r[:, 0] - cam_x_m)
             in_view = (np.abs(bearing) < half_fov_rad * 0.9) & (r[:, 0] - cam_x_m > 0.3) & \
                       (np.hypot(r[:, 0], r[:, 1]) < view_range_m)
-            dead |= alive & in_view & (age > self.in_view_ns)
-        self.xy[dead] = np.nan
+            dead |= in_view & (age > self.in_view_ns)
+        if dead.any():
+            gone = idx[dead]
+            for k in self.key[gone].tolist():
+                self._slot.pop(k, None)
+            self.xy[gone] = np.nan
+            self.frames[gone] = 0
 
-    def points_robot(self, pose: tuple[float, float, float]) -> np.ndarray:
+    def points_robot(self, pose: tuple[float, float, float], confirmed: bool = True) -> np.ndarray:
+        """The remembered obstacle cells (robot frame); only the confirmed ones unless asked."""
         alive = np.isfinite(self.xy[:, 0])
+        if confirmed:
+            alive &= self.frames >= self.min_frames
         return to_robot(self.xy[alive], pose)
 
 

@@ -19,18 +19,23 @@ Per frame (current image `gray`, previous `prev_gray`, robot motion between them
      a monocular limit, and no threat.)
 3. Predicted flow of the static world, eq. 1 (x' ~ K R K^-1 x + K t / Z, with the mount and
    the robot's arc motion), and its covariance, eq. 2: Sigma_p = J_p P_a J_p^T with the
-   quantisation of the pixel, the egomotion (v, omega and an attitude jitter of pitch/roll)
-   and the depth; J_p by central differences of eq. 1 itself.
+   quantisation of the pixel, the egomotion (v, omega and an attitude jitter of pitch/roll,
+   absolute and relative to the motion) and the depth; J_p analytic (the derivative of the
+   homogeneous point R x + rho t by each error, through the pinhole), float32, vectorised.
 4. Measured-flow covariance, eq. 9 (Simoncelli): Sigma_v = [sum_w fs fs^T / (s1 |fs|^2 + s2)
-   + Rp^-1]^-1 from the image gradients of the current frame, plus a floor for the flow
-   method's own error.
+   + Rp^-1]^-1 from the image gradients of the current frame, the camera noise's expected
+   share of the gradient energy taken out (a flat wall is not texture), plus a floor for the
+   flow method's own error.
 5. Mahalanobis distance d^2 = r^T (Sigma_p + Sigma_v)^-1 r, gated by the chi-squared test at
    alpha = 0.1 (lambda = 4.6 for two dof): d^2 > lambda is a moving pixel.
 6. Regions of interest (II.E): the 3-D points of the pixels in the robot frame; pixels on the
    floor are no objects; a polar grid of the floor; cells holding a point taller than
    `tall_height_m` are tall structure and removed; beyond `max_range_m` removed.
 7. Moving pixels -> opening -> connected blobs (min area) -> a position on the floor each
-   (robot frame, with a covariance) -> blobs closer than `merge_distance_m` merged.
+   (robot frame, with a covariance; monocular: the blob's lowest rows per column less the
+   flow's smear, against the ground plane) -> a soft person-size prior (reaches
+   min_object_height_m where it stands, not wider than max_object_width_m) -> blobs closer
+   than `merge_distance_m` merged.
 8. Tracking (tracking.py): a constant-velocity Kalman filter per object in the robot frame,
    Hungarian assignment on Mahalanobis cost with a gate, confirmed after three detections.
 9. For guidance: `assess_tracks` gives each confirmed track the time to closest approach,
@@ -79,12 +84,20 @@ class MovingParams:
     enabled: bool = setting(True, doc="run moving-object detection")
     flow_method: Literal["dis_ultrafast", "dis_fast", "dis_medium", "farneback"] = setting(
         "dis_fast", doc="dense flow source in the region of interest")
-    scale: float = setting(1.0, gt=0.1, le=1.0, doc="work on images resized by this factor (cost)")
-    frame_stride: int = setting(3, ge=1, le=10, doc="flow between a frame and the one this many before (parallax)")
+    dis_finest_scale: int | None = setting(1, doc="DIS: finest pyramid level (0: the work image itself; the fast preset's 2 smears a person's motion ~4 px onto the floor, misplacing its foot); None: the preset's")
+    scale: float = setting(0.5, gt=0.1, le=1.0, doc="work on images resized by this factor (cost)")
+    frame_stride: int = setting(3, ge=1, le=10, doc="flow between a frame and the one this many runs before (parallax)")
+    run_every: int = setting(2, ge=1, le=10, doc="run the detector on every n-th frame; tracks are carried between (cost)")
+    max_gap_s: float = setting(0.5, gt=0, doc="a longer gap between frames resets the detector and its tracks")
+    report_max_misses: int = setting(3, ge=0, doc="a confirmed track coasting longer than this many runs is not reported")
+    report_max_speed_mps: float = setting(3.0, gt=0, doc="a track faster than this over the ground is not reported (no walker)")
+    report_max_range_m: float = setting(6.5, gt=0, doc="a track farther than this is not reported: the monocular range (floor contact) is too coarse there, and guidance looks nearer")
     gate_chi2: float = setting(CHI2_2DOF_ALPHA_0_1, gt=0, doc="lambda: chi-squared gate on d^2 (alpha = 0.1, 2 dof)")
     quantisation_sigma_px: float = setting(0.29, ge=0, doc="pixel quantisation, 1/sqrt(12) px (eq. 2 sigma_x, sigma_y)")
     v_sigma_mps: float = setting(0.05, ge=0, doc="egomotion speed sigma when the egomotion gives none")
     omega_sigma_rps: float = setting(0.01, ge=0, doc="egomotion yaw-rate sigma when the egomotion gives none")
+    along_sigma_rel: float = setting(0.03, ge=0, doc="egomotion: sigma of the travelled distance per m travelled (odometry scale, clock offset)")
+    yaw_sigma_rel: float = setting(0.05, ge=0, doc="egomotion: sigma of the turned angle per rad turned (gyro scale, clock offset)")
     attitude_sigma_rad: float = setting(0.0005, ge=0, doc="unmodelled pitch/roll change per frame (eq. 2 sigma_R)")
     grad_sigma1: float = setting(0.08, ge=0, doc="eq. 9 sigma_1: flow-error variance per pixel, px^2")
     grad_sigma2: float = setting(4.0, gt=0, doc="eq. 9 sigma_2: temporal-derivative noise variance, grey^2")
@@ -110,7 +123,15 @@ class MovingParams:
     merge_distance_m: float = setting(0.6, ge=0, doc="blobs closer than this on the floor are one object")
     object_depth_offset_m: float = setting(0.15, ge=0, doc="from the seen surface back to the object's centre")
     range_sigma_rel: float = setting(0.08, ge=0, doc="relative range sigma of a blob position")
+    contact_method: Literal["bottom", "d2", "contact"] = setting("bottom", doc="monocular blob position: its lowest rows, the d^2 step below it, or the floor-contact rows of its columns")
     range_sigma_m: float = setting(0.05, ge=0, doc="absolute range sigma of a blob position")
+    contact_smear_px: float = setting(2.0, ge=0, doc="monocular contact: the dense flow's smear below an object's foot, px of the full image (the camera's optics and the object's size in it, not the work scale, set it)")
+    contact_percentile: float = setting(50.0, ge=0, le=100, doc="monocular contact: percentile of the blob's per-column lowest rows")
+    noise_sigma_grey: float | None = setting(None, doc="camera noise sigma, grey levels at scale 1; None: estimated per frame")
+    min_object_height_m: float = setting(0.5, ge=0, doc="size prior (monocular): a blob must reach this high where it stands")
+    max_object_width_m: float = setting(2.5, gt=0, doc="size prior (monocular): ... and be no wider (people, with their motion smear)")
+    flow_blur_px: float = setting(8.0, ge=0, doc="smear of the dense flow across an object's edges (both sides), px of the work image")
+    max_moving_fraction: float = setting(1.0, gt=0, le=1, doc="more of the image flagged than this: the egomotion does not fit the image (a bump, a slip), the run's blobs are dropped; off (1.0) by default: a person at arm's length fills 70 % of the view")
     tracker: TrackerParams = field(default_factory=TrackerParams)
 
     def __post_init__(self):
@@ -248,12 +269,18 @@ class CameraGeometry:
             self.xn, self.yn = n[..., 0], n[..., 1]
         else:
             self.xn, self.yn = (u - self.cx) / self.fx, (v - self.cy) / self.fy
+        self.has_dist = bool(np.any(self.dist != 0))
+        self.xn32 = self.xn.astype(np.float32)
+        self.yn32 = self.yn.astype(np.float32)
+        self.u32, self.v32 = u.astype(np.float32), v.astype(np.float32)
         # ray directions (camera z = 1) in robot axes
         R = self.R_rc
         self.ray_r = [R[i, 0] * self.xn + R[i, 1] * self.yn + R[i, 2] for i in range(3)]
         h = self.mount_m[2]
         # inverse camera-z depth of the floor along each ray (0 at and above the horizon)
         self.rho_floor = np.maximum(-self.ray_r[2] / h, 0.0)
+        self.rho_floor32 = self.rho_floor.astype(np.float32)
+        self.ray_r32 = [r.astype(np.float32) for r in self.ray_r]
 
     def project(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera coordinates (any common scale, Z > 0) -> pixel (u, v), with distortion."""
@@ -282,6 +309,22 @@ class CameraGeometry:
         return (float(self.mount_m[0] + self.ray_r[0][vi, ui] / rho),
                 float(self.mount_m[1] + self.ray_r[1][vi, ui] / rho))
 
+    def floor_point_sub(self, u: float, v: float) -> tuple[float, float] | None:
+        """floor_point at a sub-pixel (u, v): the ray interpolated between pixel rows/columns."""
+        u = float(np.clip(u, 0, self.width - 1))
+        v = float(np.clip(v, 0, self.height - 1))
+        i0, j0 = int(v), int(u)
+        i1, j1 = min(i0 + 1, self.height - 1), min(j0 + 1, self.width - 1)
+        fi, fj = v - i0, u - j0
+
+        def bil(m):
+            return ((1 - fi) * ((1 - fj) * m[i0, j0] + fj * m[i0, j1]) + fi * ((1 - fj) * m[i1, j0] + fj * m[i1, j1]))
+        rz = bil(self.ray_r[2])
+        if rz >= -1e-6:
+            return None
+        z = -self.mount_m[2] / rz
+        return (float(self.mount_m[0] + bil(self.ray_r[0]) * z), float(self.mount_m[1] + bil(self.ray_r[1]) * z))
+
     def camera_motion(self, motion: "PlanarMotion", d_pitch: float = 0.0, d_roll: float = 0.0):
         """(R, t) taking a point from the current camera frame to the previous one, for the
         robot's planar motion (the current robot pose in the previous robot frame)."""
@@ -304,6 +347,21 @@ class CameraGeometry:
         az = np.maximum(a[2], 1e-6)   # a point behind the previous camera: far off, flagged by d^2
         return self.project(a[0], a[1], az)
 
+    def rotated_rays(self, R: np.ndarray) -> list[np.ndarray]:
+        """R x for every pixel's ray x = (xn, yn, 1), float32 planes (the rho-free part of eq. 1)."""
+        R = R.astype(np.float32)
+        return [R[i, 0] * self.xn32 + R[i, 1] * self.yn32 + R[i, 2] for i in range(3)]
+
+    def project_fast(self, a0, a1, a2):
+        """Homogeneous camera points (float32 planes) -> pixel (u, v) and 1/z, pinhole or with
+        the lens distortion (project())."""
+        iz = 1.0 / np.maximum(a2, np.float32(1e-6))
+        x, y = a0 * iz, a1 * iz
+        if self.has_dist:
+            u, v = self.project(x, y, np.float32(1.0))
+            return u.astype(np.float32), v.astype(np.float32), iz, x, y
+        return np.float32(self.fx) * x + np.float32(self.cx), np.float32(self.fy) * y + np.float32(self.cy), iz, x, y
+
     def d_predict_d_rho(self, R: np.ndarray, t: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """d(u', v')/d rho of eq. 1, analytic (pinhole part; distortion changes it little)."""
         xn, yn = self.xn, self.yn
@@ -317,9 +375,9 @@ class CameraGeometry:
 
 def _sym2_inv(a, b, c):
     """Inverse of [[a, b], [b, c]] elementwise: (a', b', c'), det."""
-    det = a * c - b * b
-    det = np.maximum(det, 1e-12)
-    return c / det, -b / det, a / det, det
+    det = np.maximum(a * c - b * b, 1e-12)
+    idet = 1.0 / det
+    return c * idet, -b * idet, a * idet, det
 
 
 class MovingObjectDetector:
@@ -332,12 +390,23 @@ class MovingObjectDetector:
         self.tracker = MultiTracker(self.p.tracker)
         self.stereo = bool(getattr(camera_info, "stereo", False)) and camera_info.baseline_m > 0
         self._flow = self._make_flow(self.p.flow_method)
+        if self._flow is not None and self.p.dis_finest_scale is not None:
+            # the preset's finest scale (2 for fast: flow at a quarter of the work image, then
+            # upsampled) smears a person's motion over the floor below it by ~4 px
+            self._flow.setFinestScale(int(self.p.dis_finest_scale))
         self._sgbm = None
         g = self.geom
         self._border = np.zeros((g.height, g.width), bool)
         b = int(round(self.p.border_px * self.p.scale))
         self._border[b:g.height - b, b:g.width - b] = True
         self._row = np.arange(g.height)[:, None].repeat(g.width, 1)
+        self._noise_sigma: float | None = None
+        self._noise_age = 0
+        # white noise of unit variance through the blur and the Sobel of gradient_covariance
+        imp = np.zeros((9, 9), np.float32)
+        imp[4, 4] = 1.0
+        kx = cv2.Sobel(cv2.GaussianBlur(imp, (3, 3), 0.8), cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+        self._grad_noise_gain = float((kx * kx).sum())
         self._boxes: dict[int, tuple[int, int, int, int]] = {}
         self._history: collections.deque = collections.deque(maxlen=self.p.frame_stride + 1)
 
@@ -374,20 +443,43 @@ class MovingObjectDetector:
         rho = np.where(disp > 0.5, disp / fb, np.nan)
         return rho
 
+    @staticmethod
+    def noise_sigma(gray: np.ndarray) -> float:
+        """The image noise sigma, grey levels (Immerkaer's fast estimate: the Laplacian
+        difference kernel over the image; texture inflates it a little)."""
+        k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+        r = cv2.filter2D(gray.astype(np.float32), -1, k, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+        return float(np.median(np.abs(r))) * 1.4826 / 6.0
+
     def gradient_covariance(self, gray: np.ndarray):
-        """Eq. 9: the measured flow's covariance from the gradients (a, b, c of [[a, b], [b, c]])."""
+        """Eq. 9: the measured flow's covariance from the gradients (a, b, c of [[a, b], [b, c]]),
+        float32 planes."""
         p = self.p
         g = cv2.GaussianBlur(gray.astype(np.float32), (3, 3), 0.8)
-        ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-        iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-        w = 1.0 / (p.grad_sigma1 * (ix * ix + iy * iy) + p.grad_sigma2)
+        ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+        iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+        ixx, iyy = ix * ix, iy * iy
+        w = 1.0 / (np.float32(p.grad_sigma1) * (ixx + iyy) + np.float32(p.grad_sigma2))
+        # the camera noise makes gradients of its own: a flat wall would look textured and its
+        # (interpolated) flow trusted. Take the noise's expected share out of the tensor.
+        if p.noise_sigma_grey is not None:
+            sn = p.noise_sigma_grey * p.scale
+        else:
+            # the noise changes slowly: estimate it on every 8th run (a median over the image)
+            if self._noise_sigma is None or self._noise_age >= 8:
+                self._noise_sigma, self._noise_age = self.noise_sigma(gray), 0
+            self._noise_age += 1
+            sn = self._noise_sigma
+        n2 = np.float32(sn * sn * self._grad_noise_gain)
         k = (p.grad_window_px, p.grad_window_px)
-        sxx = cv2.boxFilter(w * ix * ix, -1, k, normalize=False).astype(np.float64)
-        sxy = cv2.boxFilter(w * ix * iy, -1, k, normalize=False).astype(np.float64)
-        syy = cv2.boxFilter(w * iy * iy, -1, k, normalize=False).astype(np.float64)
-        rp = 1.0 / p.prior_sigma_px ** 2
-        a, b, c, _ = _sym2_inv(sxx + rp, sxy, syy + rp)
-        f2 = p.flow_sigma_floor_px ** 2
+        rp = np.float32(1.0 / p.prior_sigma_px ** 2)
+        sxx = np.maximum(cv2.boxFilter(w * (ixx - n2), -1, k, normalize=False), 0) + rp
+        sxy = cv2.boxFilter(w * ix * iy, -1, k, normalize=False)
+        syy = np.maximum(cv2.boxFilter(w * (iyy - n2), -1, k, normalize=False), 0) + rp
+        lim = np.sqrt((sxx - rp) * (syy - rp))
+        sxy = np.clip(sxy, -lim, lim)
+        a, b, c, _ = _sym2_inv(sxx, sxy, syy)
+        f2 = np.float32(p.flow_sigma_floor_px ** 2)
         return a + f2, b, c + f2
 
     # -------------------------------------------------------------- the frame
@@ -402,7 +494,10 @@ class MovingObjectDetector:
         egomotion: Egomotion or (v_mps, omega_rps, dt_s[, v_sigma_mps, omega_sigma_rps]),
         the robot's motion from the previous frame to this one.
         depth: optional DepthInput for the current image; right_gray: the right image of the
-        current stereo pair (used when the camera is stereo)."""
+        current stereo pair (used when the camera is stereo).
+
+        All per-pixel work is vectorised float32; eq. 2's Jacobian is analytic (the
+        derivative of eq. 1 with respect to each egomotion error and the depth)."""
         p, g = self.p, self.geom
         ego = Egomotion.of(egomotion)
         sv = p.v_sigma_mps if ego.v_sigma_mps is None else ego.v_sigma_mps
@@ -417,43 +512,58 @@ class MovingObjectDetector:
         frames = list(self._history)
         base = frames[0][0]
         motion = PlanarMotion.compose([e for _, e in frames[1:]], p.v_sigma_mps, p.omega_sigma_rps)
+        # errors that grow with the motion itself (a scale error of the odometry or the gyro, a
+        # few ms between the image's and the egomotion's clocks): relative sigmas
+        motion = dataclasses.replace(
+            motion, along_sigma_m=math.hypot(motion.along_sigma_m, p.along_sigma_rel * math.hypot(motion.x_m, motion.y_m)),
+            yaw_sigma_rad=math.hypot(motion.yaw_sigma_rad, p.yaw_sigma_rel * abs(motion.yaw_rad)))
         self.tracker.predict(ego.dt_s, ego.v_mps, ego.omega_rps, sv, sw)
         if len(frames) <= 1:
             return MovingResult(mask=np.zeros((g.height, g.width), bool), blobs=[], tracks=self.tracker.update([]),
                                 scale=p.scale)
         flow = self.measured_flow(gray, base)
-        mu = g.u + flow[..., 0]
-        mv = g.v + flow[..., 1]
+        fu, fv = flow[..., 0], flow[..., 1]
+        mu = g.u32 + fu
+        mv = g.v32 + fv
         ca, cb, cc = self.gradient_covariance(gray)
         # quantisation (eq. 2 sigma_x, sigma_y) and the flow method's error growing with the flow
-        q2 = p.quantisation_sigma_px ** 2 + (p.flow_sigma_rel ** 2) * (flow[..., 0] ** 2 + flow[..., 1] ** 2)
+        q2 = np.float32(p.quantisation_sigma_px ** 2) + np.float32(p.flow_sigma_rel ** 2) * (fu * fu + fv * fv)
         ca, cc = ca + q2, cc + q2
         R, t = g.camera_motion(motion)
-        jac = self._ego_jacobians(motion)
+        t32 = t.astype(np.float32)
+        A = g.rotated_rays(R)                       # R x per pixel
+        dA, dT = self._ego_generators(motion, R, t)  # eq. 2: d(R x)/d e_k, dt/d e_k, times sigma_k
 
         # Gaussian depth (stereo or given), NaN where unknown
-        rho_g = np.full((g.height, g.width), np.nan)
-        srho_g = np.zeros((g.height, g.width))
+        known = None
         if self.stereo and right_gray is not None:
-            rho_g = self.stereo_inverse_depth(gray, right_gray)
-            srho_g[:] = p.disparity_sigma_px / (g.fx * g.baseline_m)
+            rho_g = self.stereo_inverse_depth(gray, right_gray).astype(np.float32)
+            srho_g = np.full(rho_g.shape, p.disparity_sigma_px / (g.fx * g.baseline_m), np.float32)
+        else:
+            rho_g = srho_g = None
         if depth is not None:
-            z = np.asarray(depth.depth_m, dtype=np.float64)
+            z = np.asarray(depth.depth_m, dtype=np.float32)
             if p.scale != 1.0:
                 z = cv2.resize(z, (g.width, g.height), interpolation=cv2.INTER_NEAREST)
-            sz = np.broadcast_to(np.asarray(depth.sigma_m, dtype=np.float64), z.shape)
+            sz = np.broadcast_to(np.asarray(depth.sigma_m, dtype=np.float32), z.shape)
             if p.scale != 1.0 and sz.ndim == 2 and sz.shape != (g.height, g.width):
                 sz = cv2.resize(np.ascontiguousarray(sz), (g.width, g.height), interpolation=cv2.INTER_NEAREST)
+            if rho_g is None:
+                rho_g = np.full((g.height, g.width), np.nan, np.float32)
+                srho_g = np.zeros((g.height, g.width), np.float32)
             ok = np.isfinite(z) & (z > 0) & ~np.isfinite(rho_g)
-            rho_g = np.where(ok, 1.0 / np.where(ok, z, 1.0), rho_g)
-            srho_g = np.where(ok, sz / np.where(ok, z, 1.0) ** 2, srho_g)
-        known = np.isfinite(rho_g)
+            zs = np.where(ok, z, 1.0)
+            rho_g = np.where(ok, 1.0 / zs, rho_g).astype(np.float32)
+            srho_g = np.where(ok, sz / (zs * zs), srho_g).astype(np.float32)
+        if rho_g is not None:
+            known = np.isfinite(rho_g)
+            if not known.any():
+                known = None
 
         # ground plane and the ground-contact bound (pixels of no known depth)
-        rho_f = g.rho_floor
-        pf_u, pf_v = g.predict(R, t, rho_f)
-        d2_floor = self._gate_point(mu - pf_u, mv - pf_v, ca, cb, cc, jac, R, t, rho_f,
-                                    p.floor_sigma_rel * rho_f)
+        rho_f = g.rho_floor32
+        fl = self._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho_f, rho_f, np.float32(p.floor_sigma_rel) * rho_f)
+        d2_floor = fl[0]
         off_floor = (d2_floor > p.contact_gate_chi2) | (rho_f <= 0)
         run = p.contact_run_px
         if run > 1:
@@ -467,27 +577,43 @@ class MovingObjectDetector:
         below = self._row > contact_row[None, :]
         bound_row = np.clip(contact_row + p.contact_margin_px, 0, g.height - 1)
         cols = np.arange(g.width)
-        rho_contact = rho_f[np.clip(contact_row, 0, g.height - 1), cols]    # for positions
-        rho_bound = rho_f[bound_row, cols] * (1 + p.contact_tolerance)
+        rho_contact = g.rho_floor[np.clip(contact_row, 0, g.height - 1), cols]    # for positions
+        rho_bound = (rho_f[bound_row, cols] * np.float32(1 + p.contact_tolerance)).astype(np.float32)
         # neighbouring columns share the nearest contact: object edges are ragged
-        rho_bound = cv2.dilate(rho_bound[None, :].astype(np.float32), np.ones((1, 5), np.uint8))[0]
-        rho_lo = np.where(known, rho_g, np.where(below, rho_f, 0.0))
-        rho_hi = np.where(known, rho_g, np.where(below, rho_f, rho_bound[None, :]))
-        srho = np.where(known, srho_g, np.where(below, p.floor_sigma_rel * rho_f, 0.0))
+        rho_bound = cv2.dilate(rho_bound[None, :], np.ones((1, 5), np.uint8))[0]
+        zero = np.float32(0.0)
+        rho_lo = np.where(below, rho_f, zero)
+        rho_hi = np.where(below, rho_f, rho_bound[None, :])
+        srho = np.where(below, np.float32(p.floor_sigma_rel) * rho_f, zero)
+        if known is not None:
+            rho_lo = np.where(known, rho_g, rho_lo)
+            rho_hi = np.where(known, rho_g, rho_hi)
+            srho = np.where(known, srho_g, srho)
 
-        d2 = self._gate_segment(mu, mv, ca, cb, cc, jac, R, t, rho_lo, rho_hi, srho)
+        d2, (u0, v0), (u1, v1) = self._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho_lo, rho_hi, srho)
 
         # regions of interest (II.E), on the nearest depth each pixel can have
-        X, Y, Z = g.points_robot(rho_hi)
-        rng_xy = np.hypot(X, Y)
-        roi = self._border & (rho_hi > 0) & (Z > p.floor_height_m) & (rng_xy < p.max_range_m)
-        roi &= ~self._tall_cells(X, Y, Z, rho_hi > 0)
-        mask = roi & (d2 > p.gate_chi2)
+        zc = 1.0 / np.maximum(rho_hi, np.float32(1e-6))
+        X = np.float32(g.mount_m[0]) + g.ray_r32[0] * zc
+        Y = np.float32(g.mount_m[1]) + g.ray_r32[1] * zc
+        Z = np.float32(g.mount_m[2]) + g.ray_r32[2] * zc
+        rng2 = X * X + Y * Y
+        roi = self._border & (rho_hi > 0) & (Z > p.floor_height_m) & (rng2 < np.float32(p.max_range_m ** 2))
+        # where the static prediction leaves the base image (the view's entering edge while
+        # turning, the bottom rows while driving) the measured flow has nothing to match
+        roi &= self._inside(u0, v0) & self._inside(u1, v1)
+        roi &= ~self._tall_cells(X, Y, Z, roi)
+        mask = roi & (d2 > np.float32(p.gate_chi2))
         mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
         self.debug = dict(d2_floor=d2_floor, off_floor=off_floor, contact_row=contact_row, rho_hi=rho_hi,
                           flow=flow, cov=(ca, cb, cc))
-        blobs = self._blobs(mask, d2, known, rho_g, rho_contact, d2_floor)
+        kn = known if known is not None else np.zeros((g.height, g.width), bool)
+        rg = rho_g if rho_g is not None else np.full((g.height, g.width), np.nan, np.float32)
+        if np.count_nonzero(mask) > p.max_moving_fraction * np.count_nonzero(self._border):
+            blobs = []            # the image does not fit the egomotion: no detections this run
+        else:
+            blobs = self._blobs(mask, d2, kn, rg, rho_contact, d2_floor, contact_row)
         meas = [Measurement(b.position_m, b.position_cov_m2, i) for i, b in enumerate(blobs)]
         tracks = self.tracker.update(meas)
         for tr in tracks:
@@ -498,96 +624,105 @@ class MovingObjectDetector:
         tracks = [dataclasses.replace(tr, bbox_px=self._boxes.get(tr.id)) for tr in tracks]
         return MovingResult(mask=mask, blobs=blobs, tracks=tracks, d2=d2, roi=roi, scale=p.scale)
 
-    # -------------------------------------------------------------- eq. 2, eq. 10
-    def _ego_jacobians(self, motion: PlanarMotion):
-        """Eq. 2's J_p over the egomotion (distance, yaw, pitch and roll jitter), times each
-        sigma, as J(rho) = J0 + rho J1: rotations move a pixel alike at every depth, the
-        translation in proportion to rho. Computed on a coarse grid (the fields are smooth
-        in the pixel) and interpolated: [(ju0, jv0, ju1, jv1), ...] at full resolution."""
-        g, p = self.geom, self.p
-        step = 4
-        att = p.attitude_sigma_rad * math.sqrt(max(1, round(motion.dt_s * self.info.fps)))
-        rho_ref = 1.0   # 1 m: the scale of the translation term
-        out = []
-        for name, sigma in (("along", motion.along_sigma_m), ("yaw", motion.yaw_sigma_rad),
-                            ("pitch", att), ("roll", att)):
-            if sigma <= 0:
-                continue
-            h = max(sigma, 1e-4)
-            js = []
-            for rho in (0.0, rho_ref):
-                pm = []
-                for sgn in (1, -1):
-                    if name == "along":
-                        Rk, tk = g.camera_motion(motion.perturbed(d_along_m=sgn * h))
-                    elif name == "yaw":
-                        Rk, tk = g.camera_motion(motion.perturbed(d_yaw_rad=sgn * h))
-                    elif name == "pitch":
-                        Rk, tk = g.camera_motion(motion, d_pitch=sgn * h)
-                    else:
-                        Rk, tk = g.camera_motion(motion, d_roll=sgn * h)
-                    pm.append(g.predict(Rk, tk, rho, step=step))
-                js.append(((pm[0][0] - pm[1][0]) * (sigma / (2 * h)), (pm[0][1] - pm[1][1]) * (sigma / (2 * h))))
-            ju0, jv0 = js[0]
-            ju1, jv1 = (js[1][0] - ju0) / rho_ref, (js[1][1] - jv0) / rho_ref
-            size = (g.width, g.height)
-            out.append(tuple(self._upsample(m, step, size) for m in (ju0, jv0, ju1, jv1)))
-        return out
-
-    @staticmethod
-    def _upsample(m: np.ndarray, step: int, size: tuple[int, int]) -> np.ndarray:
-        # coarse sample i sits at full pixel step * i: map by an affine warp, not a plain resize
-        M = np.array([[1.0 / step, 0, 0], [0, 1.0 / step, 0]])
-        return cv2.warpAffine(m.astype(np.float32), M, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REPLICATE)
-
-    def _covariance(self, ca, cb, cc, jac, R, t, rho, srho):
-        """C = Sigma_v + Sigma_p (eq. 2: egomotion and depth terms) at inverse depth rho."""
-        a, b, c = ca, cb, cc
-        for ju0, jv0, ju1, jv1 in jac:
-            ju, jv = ju0 + rho * ju1, jv0 + rho * jv1
-            a, b, c = a + ju * ju, b + ju * jv, c + jv * jv
-        du, dv = self.geom.d_predict_d_rho(R, t, rho)
-        du, dv = du * srho, dv * srho
-        return a + du * du, b + du * dv, c + dv * dv
-
-    def _gate_point(self, ru, rv, ca, cb, cc, jac, R, t, rho, srho):
-        ia, ib, ic, _ = _sym2_inv(*self._covariance(ca, cb, cc, jac, R, t, rho, srho))
-        return ia * ru * ru + 2 * ib * ru * rv + ic * rv * rv
-
-    def _gate_segment(self, mu, mv, ca, cb, cc, jac, R, t, rho_lo, rho_hi, srho):
-        """Eq. 10 against the nearest static prediction: the segment x(rho), rho in [lo, hi]
-        (a point where the depth is known), in the metric of C = Sigma_p + Sigma_v."""
+    def _inside(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         g = self.geom
-        rho_mid = 0.5 * (rho_lo + rho_hi)
-        ia, ib, ic, _ = _sym2_inv(*self._covariance(ca, cb, cc, jac, R, t, rho_mid, srho))
-        u0, v0 = g.predict(R, t, rho_lo)
-        u1, v1 = g.predict(R, t, rho_hi)
-        su, sv_ = u1 - u0, v1 - v0
+        b = max(1.0, self.p.border_px * self.p.scale)
+        return (u >= b) & (u <= g.width - 1 - b) & (v >= b) & (v <= g.height - 1 - b)
+
+    # -------------------------------------------------------------- eq. 2, eq. 10
+    def _ego_generators(self, motion: PlanarMotion, R: np.ndarray, t: np.ndarray):
+        """Eq. 2's egomotion part, analytic: for each error e_k (travelled distance, yaw, and a
+        pitch/roll jitter of the camera) the derivative of eq. 1's homogeneous point
+        a = R x + rho t, da/de_k = dR_k x + rho dt_k, times sigma_k. Returns the per-pixel
+        planes dR_k x (float32) and the vectors dt_k."""
+        g, p = self.geom, self.p
+        att = p.attitude_sigma_rad * math.sqrt(max(1, round(motion.dt_s * self.info.fps)))
+        S = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])   # d Rz / d angle at 0
+        Gx = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # camera pitch
+        Rz = _rz(motion.yaw_rad)
+        heading = motion.yaw_rad / 2
+        gens = []
+        if motion.along_sigma_m > 0:
+            gens.append((None, g.R_cr @ np.array([math.cos(heading), math.sin(heading), 0.0]) * motion.along_sigma_m))
+        if motion.yaw_sigma_rad > 0:
+            dRz = Rz @ S
+            gens.append(((g.R_cr @ dRz @ g.R_rc) * motion.yaw_sigma_rad, (g.R_cr @ dRz @ g.mount_m) * motion.yaw_sigma_rad))
+        if att > 0:
+            gens.append(((Gx @ R) * att, (Gx @ t) * att))
+            gens.append(((S @ R) * att, (S @ t) * att))
+        dA, dT = [], []
+        for dR, dt in gens:
+            dA.append(None if dR is None else g.rotated_rays(dR))
+            dT.append(dt.astype(np.float32))
+        return dA, dT
+
+    def _gate(self, mu, mv, ca, cb, cc, A, t, dA, dT, rho_lo, rho_hi, srho):
+        """Eq. 10 against the nearest static prediction: the segment x(rho), rho in [lo, hi]
+        (a point where lo = hi), in the metric of C = Sigma_p + Sigma_v at the segment's middle
+        (eq. 2: egomotion and depth terms, analytic). Returns d^2 and the two end points."""
+        g = self.geom
+        fx, fy = np.float32(g.fx), np.float32(g.fy)
+        u0, v0, _, _, _ = g.project_fast(A[0] + rho_lo * t[0], A[1] + rho_lo * t[1], A[2] + rho_lo * t[2])
+        point = rho_hi is rho_lo
+        if point:
+            u1, v1 = u0, v0
+        else:
+            u1, v1, _, _, _ = g.project_fast(A[0] + rho_hi * t[0], A[1] + rho_hi * t[1], A[2] + rho_hi * t[2])
+        rho_m = rho_lo if point else np.float32(0.5) * (rho_lo + rho_hi)
+        a2 = A[2] + rho_m * t[2]
+        iz = 1.0 / np.maximum(a2, np.float32(1e-6))
+        xp = (A[0] + rho_m * t[0]) * iz
+        yp = (A[1] + rho_m * t[1]) * iz
+        su, sv_ = fx * iz, fy * iz
+        # the depth term: da/drho = t, times sigma_rho
+        du = su * (t[0] - xp * t[2]) * srho
+        dv = sv_ * (t[1] - yp * t[2]) * srho
+        a, b, c = ca + du * du, cb + du * dv, cc + dv * dv
+        for dAk, dtk in zip(dA, dT):
+            if dAk is None:
+                d0, d1, d2_ = rho_m * dtk[0], rho_m * dtk[1], rho_m * dtk[2]
+            else:
+                d0, d1, d2_ = dAk[0] + rho_m * dtk[0], dAk[1] + rho_m * dtk[1], dAk[2] + rho_m * dtk[2]
+            du = su * (d0 - xp * d2_)
+            dv = sv_ * (d1 - yp * d2_)
+            a, b, c = a + du * du, b + du * dv, c + dv * dv
+        ia, ib, ic, _ = _sym2_inv(a, b, c)
         ru, rv = mu - u0, mv - v0
-        num = ia * ru * su + ib * (ru * sv_ + rv * su) + ic * rv * sv_
-        den = ia * su * su + 2 * ib * su * sv_ + ic * sv_ * sv_
-        s = np.clip(num / np.maximum(den, 1e-12), 0.0, 1.0)
-        ru, rv = ru - s * su, rv - s * sv_
-        return ia * ru * ru + 2 * ib * ru * rv + ic * rv * rv
+        if not point:
+            su_, sv2 = u1 - u0, v1 - v0
+            num = ia * ru * su_ + ib * (ru * sv2 + rv * su_) + ic * rv * sv2
+            den = ia * su_ * su_ + np.float32(2) * ib * su_ * sv2 + ic * sv2 * sv2
+            s = np.clip(num / np.maximum(den, np.float32(1e-12)), 0.0, 1.0)
+            ru, rv = ru - s * su_, rv - s * sv2
+        d2 = ia * ru * ru + np.float32(2) * ib * ru * rv + ic * rv * rv
+        return d2, (u0, v0), (u1, v1)
 
     # -------------------------------------------------------------- II.E and blobs
     def _tall_cells(self, X, Y, Z, valid):
-        """II.E: polar cells of the floor holding a point above tall_height_m."""
+        """II.E: polar cells of the floor holding a point above tall_height_m (only the pixels
+        of `valid` are looked at; the result is False elsewhere)."""
         p = self.p
-        ang = np.degrees(np.arctan2(Y, X))
-        rng = np.hypot(X, Y)
+        out = np.zeros(X.shape, bool)
+        idx = np.flatnonzero(valid)
+        if not idx.size:
+            return out
+        x, y, z = X.ravel()[idx], Y.ravel()[idx], Z.ravel()[idx]
+        hit = z > p.tall_height_m
+        if not hit.any():
+            return out
+        ang = np.degrees(np.arctan2(y, x))
+        rng = np.sqrt(x * x + y * y)
         n_sec = int(math.ceil(360.0 / p.polar_sector_deg))
         n_rng = int(math.ceil(p.max_range_m / p.polar_range_step_m)) + 1
         sec = np.clip(((ang + 180.0) / p.polar_sector_deg).astype(np.int64), 0, n_sec - 1)
         rb = np.clip((rng / p.polar_range_step_m).astype(np.int64), 0, n_rng - 1)
         cell = sec * n_rng + rb
         tall = np.zeros(n_sec * n_rng, bool)
-        hit = valid & (Z > p.tall_height_m)
         tall[cell[hit]] = True
-        return tall[cell]
+        out.ravel()[idx] = tall[cell]
+        return out
 
-    def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None) -> list[Blob]:
+    def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None, contact_row=None) -> list[Blob]:
         p, g = self.p, self.geom
         n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
         min_area = max(1, int(round(p.min_blob_area_px * p.scale * p.scale)))
@@ -601,6 +736,7 @@ class MovingObjectDetector:
             uc = float(np.median(xs))
             kn = known[ys, xs]
             pos = None
+            known_pos = False
             if kn.sum() >= max(5, area // 4):
                 # stereo / given depth: the median 3-D point of the blob
                 rho = float(np.median(rho_g[ys, xs][kn]))
@@ -609,6 +745,31 @@ class MovingObjectDetector:
                     ui = int(round(uc))
                     z = 1.0 / rho
                     pos = (g.mount_m[0] + g.ray_r[0][vi, ui] * z, g.mount_m[1] + g.ray_r[1][vi, ui] * z)
+                    known_pos = True
+            if pos is None and p.contact_method == "contact" and contact_row is not None:
+                # monocular: per column of the blob, the lowest row of its run of pixels that do
+                # not move as the floor would (contact_row): the object's foot on the floor;
+                # columns whose contact is above the blob or far below it belong to something else
+                x0b, wb = int(stats[k, cv2.CC_STAT_LEFT]), int(stats[k, cv2.CC_STAT_WIDTH])
+                y0b, hb = int(stats[k, cv2.CC_STAT_TOP]), int(stats[k, cv2.CC_STAT_HEIGHT])
+                cr = contact_row[x0b:x0b + wb]
+                colmass = np.bincount(xs - x0b, minlength=wb)
+                ok = (cr >= y0b + hb // 2) & (cr <= y0b + hb + p.contact_margin_px) & (colmass >= 0.3 * colmass.max())
+                if ok.any():
+                    vi = float(np.median(cr[ok]))
+                    pos = g.floor_point_sub(uc, vi)
+            if pos is None and p.contact_method == "bottom":
+                # monocular: the blob's lowest row per column is where it stands on the floor
+                y0_blob = int(stats[k, cv2.CC_STAT_TOP])
+                cols_ = xs - xs.min()
+                bottom = np.full(cols_.max() + 1, -1)
+                np.maximum.at(bottom, cols_, ys)
+                # the dense flow smears the object's motion onto the floor below it: take the
+                # smear off (contact_smear_px, at scale 1)
+                vi = float(np.percentile(bottom[bottom >= 0], p.contact_percentile)) - p.contact_smear_px * p.scale
+                pos = g.floor_point_sub(uc, max(vi, float(y0_blob)))
+                if pos is None:
+                    continue      # its foot is above the horizon: no floor contact to place it by
             if pos is None and d2_floor is not None:
                 # monocular: where the blob meets the floor. The flow smooths the object's step
                 # into the floor below it; the edge of a blurred step is at half its height,
@@ -634,6 +795,8 @@ class MovingObjectDetector:
                     vi = int(np.argmin(np.abs(col - rho)))
                     pos = g.floor_point(ui, vi)
             if pos is None:
+                continue
+            if not known_pos and not self._person_sized(stats[k], uc, pos):
                 continue
             x, y = float(pos[0]), float(pos[1])
             cx_, cy_ = g.mount_m[0], g.mount_m[1]
@@ -689,6 +852,24 @@ class MovingObjectDetector:
                               centroid_px=(cu * inv, cv_ * inv), position_m=(float(pos[0]), float(pos[1])),
                               position_cov_m2=cov, mean_d2=float(md2)))
         return blobs
+
+    def _person_sized(self, st, uc: float, pos) -> bool:
+        """A soft size prior for a blob placed on the floor at pos (monocular): what stands there
+        must reach up to min_object_height_m (unless the blob is cut by the top of the image) and
+        be no wider than max_object_width_m plus the smear of the flow (flow_blur_px). Rejects
+        floor noise near the robot (flat) and smeared far blobs whose contact came out too near."""
+        p, g = self.p, self.geom
+        x0, y0, w = int(st[cv2.CC_STAT_LEFT]), int(st[cv2.CC_STAT_TOP]), int(st[cv2.CC_STAT_WIDTH])
+        ui = int(np.clip(round(uc), 0, g.width - 1))
+        d = math.hypot(pos[0] - g.mount_m[0], pos[1] - g.mount_m[1])
+        top_cut = y0 <= int(round(p.border_px * p.scale)) + 1
+        if not top_cut:
+            rx, ry, rz = (g.ray_r[i][y0, ui] for i in range(3))
+            z = d / max(math.hypot(rx, ry), 1e-6)
+            if g.mount_m[2] + rz * z < p.min_object_height_m:
+                return False
+        width_m = max(0.0, w - p.flow_blur_px) / g.fx * d
+        return width_m <= p.max_object_width_m
 
     def _resize(self, img):
         if img is None or self.p.scale == 1.0:

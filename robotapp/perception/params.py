@@ -1,9 +1,10 @@
 """Tunables of perception (the [perception] table of a board file)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hal.schema import setting
+from robotapp.perception.moving import MovingParams
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,8 @@ class PerceptionConfig:
     seed_patch_radius: int = setting(1, ge=1, le=4)
     seed_levels: int = setting(3, ge=1, le=5)
     seed_min_gradient: int = setting(12, ge=0)
+    seed_fb_check: bool = setting(True, doc="seed: forward-backward check of every match (twice the flow time)")
+    seed_max_rotation_px: float = setting(12.0, gt=0, doc="seed: a vector spans fewer frames when the rotation would move it more")
     # FOE (robust least squares with the egomotion prediction as a prior)
     foe_min_vectors: int = setting(20, ge=3, doc="fewer translational vectors: use the predicted FOE")
     foe_min_spread: float = setting(0.05, ge=0, le=0.5, doc="least direction spread (eigenvalue share)")
@@ -39,13 +42,21 @@ class PerceptionConfig:
     foe_gate_px: float = setting(40.0, gt=0, doc="a measured FOE this far from the prediction is rejected")
     foe_prior_px: float = setting(4.0, gt=0, doc="uncertainty of the FOE predicted from egomotion")
     flow_noise_px: float = setting(0.25, gt=0, doc="flow noise, for weights and gates")
+    # residual rotation from the flow (what the gyro and odometry got wrong)
+    rot_refine: bool = setting(True, doc="estimate the residual yaw and pitch of each flow interval from the flow")
+    rot_prior_rad: float = setting(0.01, gt=0, doc="prior spread of the residual rotation")
+    rot_max_rad: float = setting(0.03, gt=0, doc="largest residual rotation accepted")
     # depth and TTC (seed 000 section 3, seed 001 eq. 6-8 and section 8)
     min_depth_speed_mps: float = setting(0.18, ge=0, doc="below this speed flow depth is not trusted (seed 001)")
     foe_exclusion_px: float = setting(10.0, ge=0, doc="vectors this close to the FOE are dropped")
+    foe_exclusion_sigmas: float = setting(2.0, ge=0, doc="... and closer than where a point at foe_exclusion_range_m ...")
+    foe_exclusion_range_m: float = setting(2.0, gt=0, doc="... would move less than this many flow-noise units")
     foe_soft_px: float = setting(30.0, ge=0, doc="weight d^2/(d^2+soft^2) of vectors near the FOE")
-    min_radial_px: float = setting(0.3, ge=0, doc="least radial flow for a depth")
+    min_radial_px: float = setting(1.5, ge=0, doc="least radial flow for a depth (its relative error is about flow noise over it)")
     perp_tol_px: float = setting(0.8, gt=0, doc="largest flow across the radial direction ...")
     perp_tol_rel: float = setting(0.3, ge=0, doc="... plus this share of the radial flow")
+    aperture_min: float = setting(0.3, ge=0, le=0.5, doc="least share of the image structure along a vector's radial direction (aperture problem)")
+    tensor_half_px: int = setting(3, ge=1, le=10, doc="structure tensor window half-size")
     min_range_m: float = setting(0.2, gt=0)
     max_range_m: float = setting(8.0, gt=0)
     # the floor (seed 000 section 3.2)
@@ -56,7 +67,9 @@ class PerceptionConfig:
     # obstacle memory, histogram, obstacle map
     memory_s: float = setting(4.0, gt=0, doc="an obstacle out of view is remembered this long")
     memory_in_view_s: float = setting(0.8, gt=0, doc="... and in view, where fresh data replaces it")
-    memory_points: int = setting(4000, ge=100, le=100_000)
+    memory_points: int = setting(4000, ge=100, le=100_000, doc="cells of the obstacle memory")
+    confirm_cell_m: float = setting(0.15, gt=0, doc="obstacle memory cell; temporal filter: a cell counts when ...")
+    confirm_frames: int = setting(2, ge=1, le=10, doc="... this many frames saw a point in its cell")
     histogram_columns: int = setting(35, ge=7, doc="columns of the safety distribution histogram")
     histogram_span_deg: float = setting(70.0, gt=0, lt=180, doc="angular span of the histogram")
     histogram_depth_bins: int = setting(16, ge=2)
@@ -66,6 +79,8 @@ class PerceptionConfig:
     om_margin_deg: float = setting(2.0, ge=0, doc="obstacle map: each point widens to +- this")
     om_unknown: float = setting(0.5, ge=0, le=1, doc="obstacle map value where nothing is known")
     om_bin_deg: float = setting(1.0, gt=0)
+    # moving objects (seed 004; [perception.moving] of a board file)
+    moving: MovingParams = field(default_factory=MovingParams)
 
     def __post_init__(self):
         if self.lk_detector not in ("fast", "gridfast", "orb"):

@@ -12,7 +12,7 @@ import numpy as np
 from hal.interfaces import Frame
 from hal.settings import CameraSettings, DriveSettings
 from robotapp.perception.camera import CameraModel
-from robotapp.perception.depth import DepthResult, DepthStage, FoeEstimate
+from robotapp.perception.depth import DepthResult, DepthStage, FoeEstimate, structure_tensor
 from robotapp.perception.egomotion import Egomotion
 from robotapp.perception.maps import (ObstacleMemory, SafetyHistogram, obstacle_map, safety_histogram,
                                       to_odom)
@@ -46,6 +46,8 @@ class Percept:
     pc: object = None
     result: DepthResult | None = None
     _hist: SafetyHistogram | None = None
+    free_points: np.ndarray | None = None   # (F,2) robot frame: floor seen free (remembered); None: not measured
+    view_vectors: int | None = None     # flow vectors in the middle half of the image (None: not measured)
 
     @property
     def n_vectors(self) -> int:
@@ -74,7 +76,11 @@ class Perception:
         self.tracker = make_tracker(flow_method, pc)
         self.flow_method = self.tracker.name
         self.depth = DepthStage(self.cam, pc)
-        self.memory = ObstacleMemory(pc.memory_points, pc.memory_s, pc.memory_in_view_s)
+        self.memory = ObstacleMemory(pc.memory_points, pc.memory_s, pc.memory_in_view_s, pc.confirm_cell_m,
+                                     pc.confirm_frames)
+        # where the floor was seen: free space up to there (a bare wall shows no vectors, but
+        # it hides the floor behind it)
+        self.free = ObstacleMemory(pc.memory_points, pc.memory_s, pc.memory_in_view_s, pc.confirm_cell_m, 1)
         self.last: Percept | None = None
 
     @classmethod
@@ -96,7 +102,7 @@ class Perception:
         if gray.shape != (cam.height, cam.width):
             raise ValueError(f"frame {gray.shape[1]}x{gray.shape[0]} does not match the camera model "
                              f"{cam.width}x{cam.height}")
-        fld = self.tracker.track(gray, frame.t_ns)
+        fld = self.tracker.track(gray, frame.t_ns, self._max_span(frame.t_ns))
         watch.lap("flow_ms")
         pose = self.ego.pose_at(frame.t_ns)
         if fld is None or fld.size == 0:
@@ -106,8 +112,13 @@ class Perception:
                                      math.radians(pc.om_margin_deg), pc.om_kp_m2, pc.om_unknown)
             p = Percept(frame.seq, frame.t_ns, self.flow_method, _empty(), _empty(), _empty(), _empty(),
                         np.zeros((0, 3)), _empty(), None, 0.0, False, np.zeros((0, 2)), mem, ang, prox, tm, pc)
+            p.view_vectors = 0
+            self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]))
+            p.free_points = self.free.points_robot(pose)
             self.last = p
             return p
+        fld.tensor = structure_tensor(gray, fld.x1, fld.y1, pc.tensor_half_px)
+        watch.lap("tensor_ms")
         dx, dy, dyaw = self.ego.motion_between(fld.t0_ns, fld.t1_ns)
         dt = max((fld.t1_ns - fld.t0_ns) / 1e9, 1e-6)
         speed = math.hypot(dx, dy) / dt
@@ -118,6 +129,9 @@ class Perception:
         obst = res.xy_robot_m[res.obstacle]
         if trust:
             self.memory.add(to_odom(obst, pose), frame.t_ns)
+            fl = res.floor & res.valid & np.isfinite(res.xy_robot_m[:, 0])
+            self.free.add(to_odom(res.xy_robot_m[fl], pose), frame.t_ns)
+        self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]))
         self.memory.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]))
         mem = self.memory.points_robot(pose)
         seen = res.valid
@@ -131,8 +145,19 @@ class Perception:
                     fld.x0.astype(np.float32), fld.y0.astype(np.float32),
                     (fld.x1 - fld.x0).astype(np.float32), (fld.y1 - fld.y0).astype(np.float32),
                     depth_points, res.ttc_s, res.foe, speed, trust, obst, mem, ang, prox, tm, pc, res)
+        p.view_vectors = int(np.count_nonzero(np.abs(fld.x1 - cam.width / 2) < cam.width / 4))
+        p.free_points = self.free.points_robot(pose)
         self.last = p
         return p
 
+    def _max_span(self, t_ns: int) -> int:
+        """Frames a two-frame vector may span so that the rotation it carries stays within the
+        flow core's reach (the yaw rate from egomotion, the frame interval from the last frame)."""
+        last = self.last
+        dt = (t_ns - last.t_ns) / 1e9 if last is not None and t_ns > last.t_ns else 1 / 30
+        rot_px = abs(self.ego.yaw_rate_rps) * dt * self.cam.fx
+        return max(1, int(self.pc.seed_max_rotation_px / max(rot_px, 1e-6)))
+
     def reset_memory(self) -> None:
         self.memory.clear()
+        self.free.clear()

@@ -28,6 +28,7 @@ class FlowField:
     weight: np.ndarray      # float64 >= 0, relative confidence
     t0_ns: int              # capture time of the base frame
     t1_ns: int
+    tensor: np.ndarray | None = None   # (n,3) Mxx, Mxy, Myy: local structure tensor, trace 1 (aperture)
 
     @property
     def size(self) -> int:
@@ -40,7 +41,12 @@ class FlowField:
 
 
 class SeedTracker:
-    """The flow core of issue 3. Imported lazily: perception must load without it."""
+    """The flow core of issue 3. Imported lazily: perception must load without it.
+
+    The core matches two frames; the robot moves about 3 cm between two frames at 1 m/s and
+    the depth error grows as the baseline shrinks (seed 001 section 8), so the base frame is
+    `track_frames` frames back, fewer while the robot turns fast (the pyramid's reach bounds
+    the displacement; `max_span` from the caller's predicted rotation)."""
 
     name = "seed"
 
@@ -50,24 +56,49 @@ class SeedTracker:
                                         levels=pc.seed_levels, min_gradient=pc.seed_min_gradient,
                                         max_points=pc.max_points), backend="auto")
         self.backend = getattr(self.core, "backend", "auto")
-        self._prev = None
+        self.span = pc.track_frames
+        self.fb_max_px = pc.fb_max_px if pc.seed_fb_check else None
+        self._frames: collections.deque = collections.deque(maxlen=self.span + 1)   # (gray, t_ns)
 
     def reset(self) -> None:
-        self._prev = None
+        self._frames.clear()
 
-    def track(self, gray: np.ndarray, t_ns: int) -> FlowField | None:
-        prev, self._prev = self._prev, (gray, t_ns)
-        if prev is None:
+    def track(self, gray: np.ndarray, t_ns: int, max_span: int | None = None) -> FlowField | None:
+        self._frames.append((gray, t_ns))
+        if len(self._frames) < 2:
             return None
+        span = min(self.span, len(self._frames) - 1, max(1, max_span) if max_span is not None else self.span)
+        prev = self._frames[-1 - span]
         f = self.core.compute(prev[0], gray, points=None)
         x = np.asarray(f.x, np.float64)
         y = np.asarray(f.y, np.float64)
         q = np.asarray(f.quality, np.float64)
         ok = q > 0
+        x1 = x + np.asarray(f.u, np.float64)
+        y1 = y + np.asarray(f.v, np.float64)
+        if self.fb_max_px is not None and ok.any():
+            # forward-backward check (as seed 002 does for LK): track the matched points back;
+            # a match that does not return to where it started is dropped. The core takes
+            # integer points, so the round trip is compared after the rounding shift.
+            h, w = gray.shape
+            pts = np.stack([np.clip(np.round(x1[ok]), 0, w - 1), np.clip(np.round(y1[ok]), 0, h - 1)], axis=1).astype(np.int32)
+            b = self.core.compute(gray, prev[0], points=pts)
+            bu, bv = np.full(len(pts), np.nan), np.full(len(pts), np.nan)
+            if len(b.x):                       # match the returned vectors to the points asked for
+                bkey = np.asarray(b.y, np.int64) * w + np.asarray(b.x, np.int64)
+                order = np.argsort(bkey)
+                pkey = pts[:, 1].astype(np.int64) * w + pts[:, 0]
+                j = np.clip(np.searchsorted(bkey[order], pkey), 0, len(order) - 1)
+                hit = bkey[order][j] == pkey
+                bu[hit] = np.asarray(b.u, np.float64)[order][j[hit]]
+                bv[hit] = np.asarray(b.v, np.float64)[order][j[hit]]
+            with np.errstate(invalid="ignore"):
+                fb = np.hypot(x1[ok] + bu - x[ok], y1[ok] + bv - y[ok])
+            good = np.zeros_like(ok)
+            good[np.nonzero(ok)[0]] = np.nan_to_num(fb, nan=np.inf) <= self.fb_max_px
+            ok = good
         scale = float(np.median(q[ok])) if ok.any() else 1.0
-        return FlowField(x[ok], y[ok], x[ok] + np.asarray(f.u, np.float64)[ok],
-                         y[ok] + np.asarray(f.v, np.float64)[ok], np.minimum(q[ok] / max(scale, 1.0), 3.0),
-                         prev[1], t_ns)
+        return FlowField(x[ok], y[ok], x1[ok], y1[ok], np.minimum(q[ok] / max(scale, 1.0), 3.0), prev[1], t_ns)
 
 
 def _grid_fast(gray: np.ndarray, mask: np.ndarray, want: int, threshold: int, grid: int) -> np.ndarray:
@@ -133,7 +164,7 @@ class LKTracker:
         self._tracks = np.concatenate([self._tracks, np.repeat(pts[:, None, :].astype(np.float32), self.span + 1, axis=1)])
         self._age = np.concatenate([self._age, np.zeros(len(pts), np.int64)])
 
-    def track(self, gray: np.ndarray, t_ns: int) -> FlowField | None:
+    def track(self, gray: np.ndarray, t_ns: int, max_span: int | None = None) -> FlowField | None:
         import cv2
         pc = self.pc
         self._frames.append((gray, t_ns))
@@ -232,7 +263,7 @@ class CornerTracker:
             score[i] = best
         return out, score
 
-    def track(self, gray: np.ndarray, t_ns: int) -> FlowField | None:
+    def track(self, gray: np.ndarray, t_ns: int, max_span: int | None = None) -> FlowField | None:
         pc = self.pc
         self._frames.append((gray, t_ns))
         if len(self._frames) == 1:

@@ -144,6 +144,9 @@ class _SpeechOutProxy(_Proxy):
     def cancel(self):
         self._out(fmt.SPEECH_OUT_TOPIC, self._dev.cancel, "cancel")
 
+    def set_volume(self, level):
+        self._out(fmt.SPEECH_OUT_TOPIC, self._dev.set_volume, "set_volume", level, level=level)
+
 
 class _SpeechInProxy(_Proxy):
     def poll(self):

@@ -108,8 +108,9 @@ HAPTIC_COMMAND = _command(
     steps={"type": "array", "items": {"type": "array", "items": {"type": "number"}},
            "description": "(intensity, duration ns) steps"})
 SPEECH_OUT = _command(
-    "robotapp.SpeechOut", "a message given to the speaker", ["say", "cancel"],
-    text={"type": "string"}, priority={"type": "integer", "description": "0 info, 1 navigation, 2 safety"})
+    "robotapp.SpeechOut", "a message given to the speaker", ["say", "cancel", "set_volume"],
+    text={"type": "string"}, priority={"type": "integer", "description": "0 info, 1 navigation, 2 safety"},
+    level={"type": "number", "minimum": 0, "maximum": 1})
 
 DECISION = {
     "title": "robotapp.Decision", "description": "one tick: what the robot decided and why",

@@ -159,3 +159,40 @@ def test_turn_around_spins_on_the_spot():
     g.turn("around", 0.0)
     d = run(g, percept([]), ticks=20)
     assert d.v_mps == 0.0 and abs(d.omega_rps) > 0.5 and "turning around" in ear.said
+
+
+def test_tight_way_keeps_moving_slowly():
+    # an obstacle 0.75 m ahead from the middle to the left: no way is comfortably clear, but
+    # there is room: the robot keeps moving slowly (flow needs motion to see) and does not stop
+    pts = [(0.75, y) for y in np.linspace(-0.4, 2, 80)]
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    d = run(g, percept(pts), ticks=40, v=0.3)
+    assert d.v_mps >= GC.min_speed_mps - 1e-9 and d.reason == "creeping"
+    assert not any("no safe way" in t for t in ear.said)
+
+
+def test_unseen_way_ahead_is_not_free():
+    # a bare wall fills the view: no flow vectors in the middle of the image
+    p = percept([])
+    p.view_vectors = 0
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    d = run(g, p, ticks=10, v=0.5)
+    assert d.v_mps == 0.0 and any("no safe way" in t for t in ear.said)
+    d = run(g, p, ticks=60, v=0.0)                      # and after the wait it turns to look
+    assert d.v_mps == 0.0 and abs(d.omega_rps) > 0.1
+
+
+def test_speed_is_bounded_by_the_floor_seen_free():
+    g1 = Guidance(GuideConfig(start_speed_mps=1.2), DRIVE, (320, 240))
+    p = percept([])
+    p.free_points = np.array([(x, 0.0) for x in np.linspace(0.5, 1.0, 10)])   # floor seen free to 1 m only
+    v_short = run(g1, p, ticks=90).v_mps
+    g2 = Guidance(GuideConfig(start_speed_mps=1.2), DRIVE, (320, 240))
+    p2 = percept([])
+    p2.free_points = np.array([(x, 0.0) for x in np.linspace(0.5, 4.0, 30)])
+    v_long = run(g2, p2, ticks=90).v_mps
+    reach = 1.0 - DRIVE.footprint_length_m / 2 + GC.free_beyond_m - GC.stop_distance_m
+    assert GC.min_speed_mps <= v_short < v_long
+    assert v_short <= math.sqrt(2 * GC.comfort_decel_mps2 * reach) + 1e-6   # it could stop within what it saw

@@ -128,3 +128,50 @@ def test_slow_robot_does_not_trust_flow_depth():
     _, seq = wall_sequence(per.cam, 3.0, 0.1, 0.0, 6, 30.0)
     p, _ = _drive(per, seq, drive, 0.0)
     assert not p.depth_trusted and len(p.depth_points) == 0
+
+
+def test_aperture_edges_give_depth_from_the_normal_flow_only():
+    # a wall seen through straight vertical edges (a striped texture): only the flow across
+    # the stripes (x) is measured, the matcher's flow along them (y) is garbage
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
+    rng = np.random.default_rng(2)
+    f.y1 = f.y1 + rng.normal(0, 2.0, f.size)                       # anything along the edges
+    plain = DepthStage(cam, PC).run(f, R, T, True)
+    f.tensor = np.tile((1.0, 0.0, 0.0), (f.size, 1))               # gradient along x only
+    r = DepthStage(cam, PC).run(f, R, T, True)
+    assert r.valid.sum() > 100
+    assert rel_err(r, Z) < 0.05
+    assert rel_err(plain, Z) > 2 * rel_err(r, Z)                   # the plain projection suffers
+    # where the edge runs along the radial direction (vectors straight above or below the
+    # FOE), there is no depth at all
+    d = np.hypot(f.x0 - cam.cx - r.foe.x_px, f.y0 - cam.cy - r.foe.y_px)
+    vertical = np.abs(f.x0 - cam.cx - r.foe.x_px) < 0.3 * d
+    assert vertical.any() and not r.valid[vertical].any()
+
+
+def test_residual_rotation_is_found_from_the_flow():
+    # the gyro and odometry missed 0.6 degrees of yaw: the flow says so, and depth stays right
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0105, dt_s=0.1, noise_px=0.05)
+    _, _, R_wrong, T_wrong = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
+    stage = DepthStage(cam, PC)
+    r = stage.run(f, R_wrong, T_wrong, True)
+    assert abs(math.degrees(stage.rotation_fix_rad[0]) - 0.6) < 0.1
+    assert rel_err(r, Z) < 0.05
+    off = DepthStage(cam, dataclasses.replace(PC, rot_refine=False)).run(f, R_wrong, T_wrong, True)
+    assert off.valid.sum() < 0.7 * r.valid.sum() or rel_err(off, Z) > 2 * rel_err(r, Z)
+
+
+def test_obstacle_memory_needs_two_frames_and_forgets():
+    from robotapp.perception.maps import ObstacleMemory
+    mem = ObstacleMemory(100, memory_s=1.0, in_view_s=0.5, cell_m=0.15, min_frames=2)
+    pose = (0.0, 0.0, 0.0)
+    mem.add(np.array([[2.0, 0.0], [3.0, 1.0]]), 0)
+    assert len(mem.points_robot(pose)) == 0                        # one frame: not yet an obstacle
+    assert len(mem.points_robot(pose, confirmed=False)) == 2
+    mem.add(np.array([[2.02, 0.01]]), 33_000_000)                  # seen again in the same place
+    pts = mem.points_robot(pose)
+    assert len(pts) == 1 and abs(pts[0, 0] - 2.0) < 0.05
+    mem.expire(2_000_000_000, pose, 0.5, 8.0, False, 0.1)          # out of view for longer than memory_s
+    assert len(mem.points_robot(pose, confirmed=False)) == 0

@@ -26,6 +26,9 @@ DT = 1 / 30
 def drive(world, n_frames, v_mps, omega_rps=0.0, stereo=False, params=None, seed=0):
     """Render the robot driving through world; yield (k, pose, result, surface ids)."""
     rng = np.random.default_rng(seed)
+    # these tests look at the detector's pixels at the camera's resolution (the robot's default
+    # works at half of it: MovingParams.scale)
+    params = params or MovingParams(scale=1.0)
     det = MovingObjectDetector(CAM.info(stereo), CAM.settings(stereo), params)
     x = y = yaw = 0.0
     prev = render(world, CAM, 0.0, (x, y, yaw), rng=rng)[0]
@@ -201,3 +204,51 @@ def test_encounters_time_distance_and_labels():
     away = assess_tracks([_track(3.0, 2.0, 0.0, 1.0)], robot_v)[0]
     assert away.label == "" and not away.collision
     assert assess_tracks([dataclasses.replace(_track(3.0, 0.0, -1.0, 0.0), confirmed=False)], robot_v) == []
+
+
+# ------------------------------------------------------------------ the robot's stage
+
+def test_carry_tracks_moves_a_track_into_the_new_robot_frame():
+    from robotapp.perception.moving_stage import carry_tracks
+    tr = _track(3.0, 1.0, 0.0, -1.0)
+    # 0.5 s later; the robot drove 0.4 m forward and turned 90 degrees left
+    out = carry_tracks([tr], 0.5, 0.4, 0.0, math.pi / 2)[0]
+    # the person is at (3.0, 0.5) in the old frame, (2.6, 0.5) from the robot: in the new
+    # frame (x along the old y) that is (0.5, -2.6); its velocity (0, -1) becomes (-1, 0)
+    assert out.position_m == pytest.approx((0.5, -2.6), abs=1e-9)
+    assert out.velocity_mps == pytest.approx((-1.0, 0.0), abs=1e-9)
+
+
+class _Ego:
+    """Perception's egomotion stand-in: the robot drives straight at v from t = 0."""
+
+    def __init__(self, v):
+        self.v = v
+
+    def motion_between(self, t0_ns, t1_ns):
+        return (self.v * (t1_ns - t0_ns) / 1e9, 0.0, 0.0)
+
+
+def test_stage_runs_every_other_frame_and_reports_tracks_on_every_frame():
+    from hal.interfaces import Frame
+    from robotapp.perception.moving_stage import MovingStage
+    person = Cylinder(4.0, -1.2, vy_mps=1.2, seed=7)
+    world = World(cylinders=[person], backdrop_radius_m=14.0)
+    stage = MovingStage(CAM.info(), CAM.settings(), MovingParams(scale=1.0, run_every=2))
+    rng = np.random.default_rng(0)
+    v = 0.6
+    ran, good, reported = [], 0, 0
+    for k in range(40):
+        pose = (v * k * DT, 0.0, 0.0)
+        img = render(world, CAM, k * DT, pose, rng=rng)[0]
+        tracks = stage.process(Frame(int(k * DT * 1e9), k, img), _Ego(v))
+        ran.append(stage.ran)
+        truth = robot_frame(pose, person.xy_at(k * DT))
+        if tracks:
+            reported += 1
+            good += min(math.dist(t.position_m, truth) for t in tracks) < 0.6
+    assert ran[1::2] == [False] * 20 and all(ran[2::2])        # the first frame only starts it
+    assert reported >= 15 and good >= 0.8 * reported
+    # a gap in the frames resets it: no tracks across the gap
+    img = render(world, CAM, 3.0, (1.8, 0.0, 0.0), rng=rng)[0]
+    assert stage.process(Frame(int(3.0 * 1e9), 99, img), _Ego(v)) == [] and not stage.ran

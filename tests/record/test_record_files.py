@@ -27,7 +27,7 @@ def test_a_killed_recorder_leaves_a_file_readable_up_to_its_last_chunk(tmp_path,
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60          # a wait for data, not a timing check
-        while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 700_000):
+        while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 2_000_000):   # several chunks of frames
             time.sleep(0.05)
         assert proc.poll() is None, proc.stderr.read().decode()
         os.kill(proc.pid, signal.SIGKILL)

@@ -13,11 +13,12 @@ SHIPPED = {"doorway", "open-space-person", "two-obstacles", "corridor", "curve-c
 
 
 def test_the_eight_scenarios_ship_and_build():
-    assert set(shipped()) == SHIPPED
-    for name in SHIPPED:
+    # the eight of the issue, plus the soak benchmark's hall (which has no goal: it never ends)
+    assert set(shipped()) == SHIPPED | {"soak-hall"}
+    for name in shipped():
         sc = load_scenario(name)
         geom = build(sc)
-        assert len(geom.p0) > 0 and sc.success is not None, name
+        assert len(geom.p0) > 0 and (sc.success is not None or name == "soak-hall"), name
         World(sc, 0, 1_000_000_000)      # the robot and the user start clear of everything
 
 

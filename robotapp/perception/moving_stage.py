@@ -1,0 +1,101 @@
+"""The moving-object stage of the robot: MovingObjectDetector (moving.py) on the camera's
+frames with the robot's own egomotion, at a bounded cost per tick.
+
+Per new frame (GuideRobot.decide calls `process`):
+- every `run_every`-th frame the detector runs (dense flow over `frame_stride` runs, the
+  seed 004 gate, blobs, the Kalman tracker); on the frames between, the confirmed tracks are
+  carried to the frame's time (constant velocity, the robot's motion since the last run
+  removed), so every frame has tracks in its own robot frame at no cost;
+- the egomotion between runs comes from perception's odometry/gyro filter (motion_between on
+  the frames' capture times), never from the world;
+- a gap in the frames (a dropped camera, a pause) longer than `max_gap_s` resets the
+  detector: flow and tracks across a gap are not trusted;
+- the depth: the right image of a stereo pair when the camera has one (SGBM), else the
+  monocular ground plane with the ground-contact bound (see moving.py).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from robotapp.perception.moving import Egomotion, MovingObjectDetector, MovingParams, MovingResult
+from robotapp.perception.tracking import Track
+
+__all__ = ["MovingStage", "carry_tracks"]
+
+
+def carry_tracks(tracks: list[Track], dt_s: float, dx_m: float, dy_m: float, dyaw_rad: float) -> list[Track]:
+    """Tracks (robot frame at their time) dt_s later, in the robot frame after the robot moved
+    by (dx, dy, dyaw) (expressed in the earlier robot frame): p' = R^T (p + v dt - t), v' = R^T v."""
+    c, s = math.cos(dyaw_rad), math.sin(dyaw_rad)
+    out = []
+    for tr in tracks:
+        px = tr.position_m[0] + tr.velocity_mps[0] * dt_s - dx_m
+        py = tr.position_m[1] + tr.velocity_mps[1] * dt_s - dy_m
+        vx, vy = tr.velocity_mps
+        out.append(dataclasses.replace(tr, position_m=(c * px + s * py, -s * px + c * py),
+                                       velocity_mps=(c * vx + s * vy, -s * vx + c * vy)))
+    return out
+
+
+class MovingStage:
+    """One per robot. `process(frame, ego)` -> the confirmed tracks at that frame."""
+
+    def __init__(self, camera_info, camera_settings, params: MovingParams | None = None):
+        self.p = params or MovingParams()
+        self.detector = MovingObjectDetector(camera_info, camera_settings, self.p)
+        self.stereo = self.detector.stereo
+        self._last_run: tuple[int, np.ndarray] | None = None     # (t_ns, gray) of the last detector run
+        self._last_t_ns: int | None = None
+        self._since_run = 0
+        self._confirmed: list[Track] = []                         # at the last run's time
+        self.result: MovingResult | None = None                   # the last run's result
+        self.tracks: list[Track] = []                             # confirmed, at the last frame's time
+        self.ran = False                                          # whether the last process() ran the detector
+        self.runs = 0
+
+    def reset(self) -> None:
+        self.detector.reset()
+        self._last_run = None
+        self._last_t_ns = None
+        self._confirmed = []
+        self.tracks = []
+
+    def process(self, frame, ego) -> list[Track]:
+        """frame: hal Frame; ego: perception's Egomotion (motion_between(t0_ns, t1_ns))."""
+        p = self.p
+        self.ran = False
+        if not p.enabled:
+            return []
+        t = frame.t_ns
+        if self._last_t_ns is not None and (t - self._last_t_ns) / 1e9 > p.max_gap_s:
+            self.reset()
+        self._last_t_ns = t
+        if self._last_run is None:
+            self._last_run = (t, frame.gray)
+            self._since_run = 0
+            self.detector.reset()
+            self.tracks = []
+            return self.tracks
+        self._since_run += 1
+        t0, gray0 = self._last_run
+        dx, dy, dyaw = ego.motion_between(t0, t)
+        dt = max((t - t0) / 1e9, 1e-6)
+        if self._since_run < p.run_every:
+            self.tracks = carry_tracks(self._confirmed, dt, dx, dy, dyaw)
+            return self.tracks
+        v = math.copysign(math.hypot(dx, dy), dx) / dt
+        right = frame.right_gray if self.stereo else None
+        self.result = self.detector.update(gray0, frame.gray, Egomotion(v, dyaw / dt, dt), right_gray=right)
+        self._last_run = (t, frame.gray)
+        self._since_run = 0
+        self.ran = True
+        self.runs += 1
+        # what is reported: confirmed, not coasting for long, at a walker's speed
+        self._confirmed = [tr for tr in self.result.confirmed
+                           if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
+                           and tr.range_m <= p.report_max_range_m]
+        self.tracks = list(self._confirmed)
+        return self.tracks
