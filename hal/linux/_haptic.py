@@ -35,6 +35,12 @@ class PatternPlayer:
             self._start_ns = self.clock.now_ns()
         self._wake.set()
 
+    def raise_error(self) -> None:
+        """Raise (once) the error the player thread met, so the caller's next command fails loudly."""
+        err, self.error = self.error, None
+        if err is not None:
+            raise err
+
     def cancel(self) -> None:
         with self._lock:
             self._pattern = None

@@ -110,18 +110,13 @@ class Drv2605lHaptic:
             self._set_mode(MODE_RTP)
             self._dev.write_u8(RTP_INPUT, round(min(1.0, max(0.0, level)) * 255))
 
-    def _raise_player_error(self) -> None:
-        err, self._player.error = self._player.error, None
-        if err is not None:
-            raise err
-
     def set_intensity(self, level: float) -> None:
-        self._raise_player_error()
+        self._player.raise_error()
         self._player.cancel()
         self._rtp(level)
 
     def play(self, pattern: HapticPattern) -> None:
-        self._raise_player_error()
+        self._player.raise_error()
         self._player.cancel()
         slots = self._library.get(pattern.name)
         if slots is None:

@@ -75,18 +75,13 @@ class PwmHaptic:
                 self._write("duty_cycle", duty_ns)
                 self._duty_ns = duty_ns
 
-    def _raise_player_error(self) -> None:
-        err, self._player.error = self._player.error, None
-        if err is not None:
-            raise err
-
     def set_intensity(self, level: float) -> None:
-        self._raise_player_error()
+        self._player.raise_error()
         self._player.cancel()
         self._level(level)
 
     def play(self, pattern: HapticPattern) -> None:
-        self._raise_player_error()
+        self._player.raise_error()
         self._player.start(pattern)
 
     def off(self) -> None:
