@@ -10,7 +10,7 @@ import pytest
 
 from robotapp.simrun import SimOptions, SimRun
 
-# Whole scenarios, minutes of CPU: the acceptance suite, run by `scripts/test --acceptance`.
+# Whole scenarios, minutes of CPU: the acceptance suite (`scripts/test --quick` leaves it out).
 pytestmark = pytest.mark.slow
 
 STATIC = {"doorway": 12, "two-obstacles": 18, "corridor": 20, "curve-corridor": 10, "sidewalk": 8, "terrain": 6}
