@@ -10,7 +10,7 @@ from robotapp.config import load_board
 MS = 1_000_000
 
 
-def make_app(board="mock", **cfg_changes):
+def make_app(board="mock"):
     config = load_board(board)
     hal = build_hal(config.devices, config.path)
     return App(hal, config), hal

@@ -27,6 +27,8 @@ import threading
 import time
 import tty
 
+from hal.mock.emulators._pty import close_pty
+
 TICKS_PER_REV = 4096
 RPM_PER_UNIT = 0.229
 
@@ -345,13 +347,7 @@ class DynamixelEmulator:
                     s.write(addr, rec[i + 1:i + 1 + n])
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        close_pty(self._stop, self._thread, (self._master, self._slave))
 
     def unplug(self) -> None:
         """The adapter goes away: the pty hangs up, the port errors out."""

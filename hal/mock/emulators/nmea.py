@@ -12,6 +12,8 @@ import threading
 import time
 import tty
 
+from hal.mock.emulators._pty import close_pty
+
 
 def checksum(body: str) -> str:
     c = 0
@@ -92,10 +94,4 @@ class NmeaFeeder:
                     return
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        close_pty(self._stop, self._thread, (self._master, self._slave))
