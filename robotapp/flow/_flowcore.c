@@ -15,7 +15,20 @@
 #define ALWAYS_INLINE inline
 #endif
 
+/* The two entry points are compiled twice on x86-64 Linux with GCC, for the baseline
+   instruction set and for AVX2, and the loader picks the clone the CPU runs (ifunc);
+   `flatten` inlines every kernel function into each clone, so the whole kernel gets the
+   wider vectors. Other targets (aarch64 has NEON as its baseline) build it once. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define KERNEL_ENTRY __attribute__((flatten, target_clones("avx2", "default")))
+#elif defined(__GNUC__) || defined(__clang__)
+#define KERNEL_ENTRY __attribute__((flatten))
+#else
+#define KERNEL_ENTRY
+#endif
+
 #define MIN_LEVEL_SIZE_PX 8
+#define MAX_SIDE_PX 32767  /* band_argmax keeps rows in uint16; FlowCore checks it too */
 #define MAX_STEP_Q8 256
 #define MAX_SEARCH_RADIUS 15
 #define MAX_PATCH_RADIUS 7
@@ -23,7 +36,8 @@
 #define MAX_LEVELS 8
 #define GE_MAX (2 * MAX_SEARCH_RADIUS + 3)
 #define PATCH_MAX ((2 * MAX_PATCH_RADIUS + 1) * (2 * MAX_PATCH_RADIUS + 1))
-#define WIN_MAX ((2 * MAX_REFINE_RADIUS + 1) * (2 * MAX_REFINE_RADIUS + 1))
+#define WIN_SIDE_MAX (2 * MAX_REFINE_RADIUS + 1)
+#define WIN_MAX (WIN_SIDE_MAX * WIN_SIDE_MAX)
 
 typedef struct {
     int search_radius, patch_radius, levels, min_gradient, max_points, cell_px;
@@ -119,20 +133,39 @@ static void magnitude(const int16_t *restrict ex, const int16_t *restrict ey, si
     }
 }
 
-/* strongest pixel of [x0,x1) x [y0,y1), first in raster order; returns its strength */
-static int cell_argmax(const int16_t *mag, int w, int x0, int x1, int y0, int y1, int *bx, int *by) {
-    int16_t best = -1;
-    for (int y = y0; y < y1; ++y) {  /* pass 1: branch-free maximum */
-        const int16_t *m = mag + (size_t)y * w;
-        for (size_t x = (size_t)x0; x < (size_t)x1; ++x) best = m[x] > best ? m[x] : best;
+/* The strongest pixel of each cell of one band of cells, first in raster order on ties
+   (reference.select_points and grid_points). Cell c spans columns [x0 + c*cell, min(x0 + (c+1)*cell,
+   x1)) and the band rows [y0, y1). One pass down the band keeps, per column, its maximum
+   and the first row reaching it (long loops over the row, which vectorise); then each cell
+   reduces its columns: the maximum, and the least (row, column) among columns that hold it.
+   Rows are kept relative to y0 in uint16: bands are shorter than 65536 rows (frames are at
+   most 32767 px a side). cm, cr: scratch of x1 - x0. */
+static void band_argmax(const int16_t *mag, int w, int x0, int x1, int y0, int y1, int cell,
+                        int16_t *restrict cm, uint16_t *restrict cr, int16_t *best,
+                        int32_t *bx, int32_t *by) {
+    size_t n = (size_t)(x1 - x0);
+    const int16_t *first = mag + (size_t)y0 * w + x0;
+    memcpy(cm, first, n * sizeof(int16_t));
+    memset(cr, 0, n * sizeof(uint16_t));
+    for (int y = y0 + 1; y < y1; ++y) {
+        const int16_t *restrict m = mag + (size_t)y * w + x0;
+        uint16_t ry = (uint16_t)(y - y0);
+        for (size_t x = 0; x < n; ++x) {
+            int gt = m[x] > cm[x];
+            cm[x] = gt ? m[x] : cm[x];
+            cr[x] = gt ? ry : cr[x];
+        }
     }
-    for (int y = y0; y < y1; ++y) {  /* pass 2: where it first occurs */
-        const int16_t *m = mag + (size_t)y * w;
-        for (int x = x0; x < x1; ++x)
-            if (m[x] == best) { *bx = x; *by = y; return best; }
+    int ncell = (int)((n + (size_t)cell - 1) / (size_t)cell);
+    for (int c = 0; c < ncell; ++c) {
+        int xs = c * cell, xe = xs + cell < (int)n ? xs + cell : (int)n;
+        int16_t b = -1;
+        for (int x = xs; x < xe; ++x) b = cm[x] > b ? cm[x] : b;
+        int bxx = xs, brow = 65536;
+        for (int x = xs; x < xe; ++x)
+            if (cm[x] == b && cr[x] < brow) { brow = cr[x]; bxx = x; }
+        best[c] = b; bx[c] = x0 + bxx; by[c] = y0 + brow;
     }
-    *bx = x0; *by = y0;
-    return best;
 }
 
 static int levels_used(int h, int w, int levels) {
@@ -154,23 +187,26 @@ static int select_points(const int16_t *mag, int h, int w, const params_t *p,
     int ny = (ih + cell - 1) / cell, nx = (iw + cell - 1) / cell;
     size_t ncell = (size_t)ny * nx;
     int32_t *bx = malloc(ncell * sizeof(int32_t)), *by = malloc(ncell * sizeof(int32_t));
-    int16_t *bm = malloc(ncell * sizeof(int16_t));
-    if (!bx || !by || !bm) { free(bx); free(by); free(bm); return -1; }
+    int16_t *bm = malloc(ncell * sizeof(int16_t)), *cm = malloc((size_t)iw * sizeof(int16_t));
+    uint16_t *cr = malloc((size_t)iw * sizeof(uint16_t));
+    if (!bx || !by || !bm || !cm || !cr) { free(bx); free(by); free(bm); free(cm); free(cr); return -1; }
     int n = 0;
     int64_t hist[511];
     memset(hist, 0, sizeof hist);
     for (int cy = 0; cy < ny; ++cy) {
-        for (int cx = 0; cx < nx; ++cx) {
-            int bxx, byy;
-            int y1 = clampi((cy + 1) * cell, 0, ih) + margin, x1 = clampi((cx + 1) * cell, 0, iw) + margin;
-            int best = cell_argmax(mag, w, cx * cell + margin, x1, cy * cell + margin, y1, &bxx, &byy);
+        int y1 = clampi((cy + 1) * cell, 0, ih) + margin;
+        /* the band's cells land at bx/by/bm + n; those below min_gradient are squeezed out */
+        band_argmax(mag, w, margin, margin + iw, cy * cell + margin, y1, cell, cm, cr, bm + n, bx + n, by + n);
+        for (int cx = 0, k = n; cx < nx; ++cx, ++k) {
+            int best = bm[k];
             if (best >= p->min_gradient) {
-                bx[n] = bxx; by[n] = byy; bm[n] = (int16_t)best;
+                bx[n] = bx[k]; by[n] = by[k]; bm[n] = (int16_t)best;
                 hist[best]++;
                 ++n;
             }
         }
     }
+    free(cm); free(cr);
     int k = p->max_points < cap ? p->max_points : cap, out = 0;
     if (n <= k) {
         memcpy(xs, bx, n * sizeof(int32_t)); memcpy(ys, by, n * sizeof(int32_t)); out = n;
@@ -187,21 +223,33 @@ static int select_points(const int16_t *mag, int h, int w, const params_t *p,
     return out;
 }
 
+/* The default 3x3 patch of reference.feature_costs, rows padded to 4 lanes: t4x, t4y hold
+   the template's rows with a 0 in lane 3, and lane 3's difference is masked out, so each
+   row is one short vector (the read of column cx + 2 needs cx + 2 < w). |d| <= 510. */
+static ALWAYS_INLINE int32_t patch_cost3(const int16_t *gx, const int16_t *gy, size_t w,
+                                         const int16_t *t4x, const int16_t *t4y) {
+    static const int16_t lane[4] = {1, 1, 1, 0};
+    int32_t acc = 0;
+    for (int j = 0; j < 3; ++j) {
+        const int16_t *a = gx + j * w, *b = gy + j * w;
+        for (int i = 0; i < 4; ++i) {
+            int32_t d = (t4x[4 * j + i] - a[i]) * lane[i], e = (t4y[4 * j + i] - b[i]) * lane[i];
+            acc += d * d + e * e;
+        }
+    }
+    return acc;
+}
+
 /* one term of reference.feature_costs: SSD of gradient features at displacement (cx, cy) */
 static int32_t patch_cost(const level_t *L, int cx, int cy, int pr,
-                          const int16_t *f0x, const int16_t *f0y) {
+                          const int16_t *f0x, const int16_t *f0y, const int16_t *t4x,
+                          const int16_t *t4y) {
     int w = L->w, h = L->h, side = 2 * pr + 1;
     int32_t acc = 0;
     if (cx - pr >= 0 && cx + pr < w && cy - pr >= 0 && cy + pr < h) {
-        if (side == 3) {  /* the default patch, unrolled */
-            for (int j = 0; j < 3; ++j) {
-                const int16_t *gx = L->ex1 + (size_t)(cy - 1 + j) * w + (cx - 1);
-                const int16_t *gy = L->ey1 + (size_t)(cy - 1 + j) * w + (cx - 1);
-                int32_t d0 = f0x[3 * j] - gx[0], d1 = f0x[3 * j + 1] - gx[1], d2 = f0x[3 * j + 2] - gx[2];
-                int32_t e0 = f0y[3 * j] - gy[0], e1 = f0y[3 * j + 1] - gy[1], e2 = f0y[3 * j + 2] - gy[2];
-                acc += d0 * d0 + d1 * d1 + d2 * d2 + e0 * e0 + e1 * e1 + e2 * e2;
-            }
-            return acc;
+        if (side == 3 && cx + 2 < w) {
+            size_t o = (size_t)(cy - 1) * w + (cx - 1);
+            return patch_cost3(L->ex1 + o, L->ey1 + o, (size_t)w, t4x, t4y);
         }
         for (int j = 0; j < side; ++j) {
             const int16_t *gx = L->ex1 + (size_t)(cy - pr + j) * w + (cx - pr);
@@ -236,43 +284,50 @@ static int32_t parabola_q8(int64_t cm, int64_t c0, int64_t cp) {
 typedef struct { int64_t det, trace, resid; } refine_out_t;
 
 /* Interior window of reference.refine: sums of gx e, gy e (int32: <= 225 * 255 * 4080)
-   and e^2 (int64) with e the Q4 residual of the bilinear sample. */
+   and e^2 with e the Q4 residual of the bilinear sample. The sample is separable, x then
+   y (exactly the four-weight sum: the products distribute), so each image row is
+   interpolated once for the two window rows it serves; the residual loops run flat over
+   the window in int16 x int16 -> int32 products, which compilers turn into multiply-add
+   vector instructions. e^2 sums in int32 up to 11x11 (121 * 4080^2 < 2^31), else int64. */
 static ALWAYS_INLINE void lk_window(
-    const uint8_t *base, int w, const int side, const int32_t *t, const int32_t *gx,
-    const int32_t *gy, int32_t w00, int32_t w01, int32_t w10, int32_t w11, int32_t *acc,
-    int64_t *resid) {
-    int32_t bx = 0, by = 0;
-    int64_t r = 0;
-    for (int j = 0; j < side; ++j) {
-        const uint8_t *ra = base + (size_t)j * w, *rb = ra + w;
-        const int32_t *tk = t + j * side, *gxk = gx + j * side, *gyk = gy + j * side;
-        int32_t sr = 0;  /* one row: <= 15 * 4080^2 fits int32 */
-        for (size_t i = 0; i < (size_t)side; ++i) {
-            int32_t j16 = ra[i] * w00 + ra[i + 1] * w01 + rb[i] * w10 + rb[i + 1] * w11;
-            int32_t e = ((j16 + 2048) >> 12) - tk[i];
-            bx += gxk[i] * e; by += gyk[i] * e; sr += e * e;
-        }
-        r += sr;
+    const uint8_t *base, int w, const int side, const int16_t *t, const int16_t *gx,
+    const int16_t *gy, int32_t fx, int32_t fy, int32_t *acc, int64_t *resid) {
+    int32_t hr[(WIN_SIDE_MAX + 1) * WIN_SIDE_MAX];  /* Q8 grey: <= 255 * 256 */
+    int16_t e[WIN_MAX];
+    const int32_t ax = 256 - fx, ay = 256 - fy, n = side * side;
+    for (int j = 0; j <= side; ++j) {
+        const uint8_t *restrict ra = base + (size_t)j * w;
+        int32_t *restrict h = hr + j * side;
+        for (int i = 0; i < side; ++i) h[i] = ra[i] * ax + ra[i + 1] * fx;
     }
-    acc[0] = bx; acc[1] = by; *resid = r;
+    for (int k = 0; k < n; ++k) e[k] = (int16_t)(((hr[k] * ay + hr[k + side] * fy + 2048) >> 12) - t[k]);
+    int32_t bx = 0, by = 0;
+    for (int k = 0; k < n; ++k) bx += gx[k] * e[k];
+    for (int k = 0; k < n; ++k) by += gy[k] * e[k];
+    if (side <= 11) {
+        int32_t r = 0;
+        for (int k = 0; k < n; ++k) r += e[k] * e[k];
+        *resid = r;
+    } else {
+        int64_t r = 0;
+        for (int k = 0; k < n; ++k) r += e[k] * e[k];
+        *resid = r;
+    }
+    acc[0] = bx; acc[1] = by;
 }
 
 /* reference.refine */
 static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int r, int iters,
                    refine_out_t *ro) {
     int w = L->w, h = L->h, side = 2 * r + 1, wn = side * side;
-    int32_t t[WIN_MAX], gx[WIN_MAX], gy[WIN_MAX];
-    int32_t s11 = 0, s12 = 0, s22 = 0;  /* <= 225 * 255^2: fits int32 */
+    int16_t t[WIN_MAX], gx[WIN_MAX], gy[WIN_MAX];  /* T in Q4 grey <= 4080; g <= 255 */
     if (x - r >= 0 && x + r < w && y - r >= 0 && y + r < h) {
         for (int j = 0; j < side; ++j) {
             size_t o = (size_t)(y - r + j) * w + (x - r);
-            const uint8_t *sr = L->s0 + o;
-            const int16_t *er = L->ex0 + o, *fr = L->ey0 + o;
-            int32_t *tk = t + j * side, *gxk = gx + j * side, *gyk = gy + j * side;
-            for (int i = 0; i < side; ++i) {
-                tk[i] = (int32_t)sr[i] << 4; gxk[i] = er[i]; gyk[i] = fr[i];
-                s11 += gxk[i] * gxk[i]; s12 += gxk[i] * gyk[i]; s22 += gyk[i] * gyk[i];
-            }
+            const uint8_t *restrict sr = L->s0 + o;
+            const int16_t *restrict er = L->ex0 + o, *restrict fr = L->ey0 + o;
+            int16_t *restrict tk = t + j * side, *restrict gxk = gx + j * side, *restrict gyk = gy + j * side;
+            for (int i = 0; i < side; ++i) { tk[i] = (int16_t)(sr[i] << 4); gxk[i] = er[i]; gyk[i] = fr[i]; }
         }
     } else {
         for (int j = 0; j < side; ++j) {
@@ -280,12 +335,15 @@ static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int
             for (int i = 0; i < side; ++i) {
                 size_t o = (size_t)yy * w + clampi(x - r + i, 0, w - 1);
                 int k = j * side + i;
-                t[k] = (int32_t)L->s0[o] << 4;
+                t[k] = (int16_t)(L->s0[o] << 4);
                 gx[k] = L->ex0[o]; gy[k] = L->ey0[o];
-                s11 += gx[k] * gx[k]; s12 += gx[k] * gy[k]; s22 += gy[k] * gy[k];
             }
         }
     }
+    int32_t s11 = 0, s12 = 0, s22 = 0;  /* <= 225 * 255^2: fits int32 */
+    for (int k = 0; k < wn; ++k) s11 += gx[k] * gx[k];
+    for (int k = 0; k < wn; ++k) s12 += gx[k] * gy[k];
+    for (int k = 0; k < wn; ++k) s22 += gy[k] * gy[k];
     int64_t a11 = s11, a12 = s12, a22 = s22;
     int64_t det = a11 * a22 - a12 * a12, resid = 0;
     int n_eval = iters > 1 ? iters : 1;
@@ -302,9 +360,9 @@ static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int
             const uint8_t *base = L->s1 + (size_t)y0 * w + x0;
             int32_t acc[3];
             /* constant sides let the compiler unroll and vectorise the default windows */
-            if (side == 9) lk_window(base, w, 9, t, gx, gy, w00, w01, w10, w11, acc, &resid);
-            else if (side == 7) lk_window(base, w, 7, t, gx, gy, w00, w01, w10, w11, acc, &resid);
-            else lk_window(base, w, side, t, gx, gy, w00, w01, w10, w11, acc, &resid);
+            if (side == 9) lk_window(base, w, 9, t, gx, gy, fx, fy, acc, &resid);
+            else if (side == 7) lk_window(base, w, 7, t, gx, gy, fx, fy, acc, &resid);
+            else lk_window(base, w, side, t, gx, gy, fx, fy, acc, &resid);
             bx = acc[0]; by = acc[1];
         } else {
             for (int j = 0; j < side; ++j) {
@@ -342,6 +400,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     int32_t et = 2 * ((int32_t)L->s1[(size_t)clampi(y + iv0, 0, h - 1) * w + clampi(x + iu0, 0, w - 1)]
                       - (int32_t)L->s0[o0]);
     uint8_t mask[GE_MAX * GE_MAX];
+    int16_t list[2 * (2 * MAX_SEARCH_RADIUS + 1)];  /* the candidates' grid indices k */
     memset(mask, 0, (size_t)ge * ge);
     /* rows: c(u) = fx*u + base along u; columns: c(v) = fy*v + base along v. The sign of
        a linear c changes at most once; its place m (first index with c(m), c(m-1) of
@@ -357,7 +416,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
             int32_t cm = slope * m + base, cp = cm - slope;
             int pick = clampi(absi(cm) <= absi(cp) ? m : m - 1, -n, n);
             int k = pass == 0 ? (l + n + 1) * ge + pick + n + 1 : (pick + n + 1) * ge + l + n + 1;
-            count += !mask[k];
+            if (!mask[k]) list[count++] = (int16_t)k;
             mask[k] = 1;
         }
     }
@@ -368,9 +427,9 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
                 int c = absi(fx * u + fy * v + et);
                 if (bestc < 0 || c < bestc) { bestc = c; bi = (v + n + 1) * ge + u + n + 1; }
             }
-        mask[bi] = 1; count = 1;
+        mask[bi] = 1; list[0] = (int16_t)bi; count = 1;
     }
-    int16_t f0x[PATCH_MAX], f0y[PATCH_MAX];
+    int16_t f0x[PATCH_MAX], f0y[PATCH_MAX], t4x[12] = {0}, t4y[12] = {0};
     for (int j = 0; j < side; ++j) {
         int yy = clampi(y - pr + j, 0, h - 1);
         for (int i = 0; i < side; ++i) {
@@ -378,21 +437,24 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
             f0x[j * side + i] = L->ex0[o]; f0y[j * side + i] = L->ey0[o];
         }
     }
+    if (side == 3)
+        for (int j = 0; j < 3; ++j)
+            for (int i = 0; i < 3; ++i) { t4x[4 * j + i] = f0x[3 * j + i]; t4y[4 * j + i] = f0y[3 * j + i]; }
     int32_t cost[GE_MAX * GE_MAX];
-    int64_t bestcost = -1; int bu = 0, bv = 0;
-    for (int v = 1; v <= 2 * n + 1; ++v)
-        for (int u = 1; u <= 2 * n + 1; ++u) {
-            int k = v * ge + u;
-            if (!mask[k]) continue;
-            cost[k] = patch_cost(L, x + iu0 + u - n - 1, y + iv0 + v - n - 1, pr, f0x, f0y);
-            if (bestcost < 0 || cost[k] < bestcost) { bestcost = cost[k]; bu = u; bv = v; }
-        }
+    /* the least cost, the first in raster order (the least k) on ties */
+    int32_t bestcost = INT32_MAX; int bk = GE_MAX * GE_MAX;
+    for (int c = 0; c < count; ++c) {
+        int k = list[c], u = k % ge, v = k / ge;
+        cost[k] = patch_cost(L, x + iu0 + u - n - 1, y + iv0 + v - n - 1, pr, f0x, f0y, t4x, t4y);
+        if (cost[k] < bestcost || (cost[k] == bestcost && k < bk)) { bestcost = cost[k]; bk = k; }
+    }
+    int bu = bk % ge, bv = bk / ge;
     int extra = 0;
     static const int nb[4][2] = {{-1, 0}, {1, 0}, {0, -1}, {0, 1}};
     for (int q = 0; q < 4; ++q) {
         int uu = bu + nb[q][0], vv = bv + nb[q][1], k = vv * ge + uu;
         if (!mask[k]) {
-            cost[k] = patch_cost(L, x + iu0 + uu - n - 1, y + iv0 + vv - n - 1, pr, f0x, f0y);
+            cost[k] = patch_cost(L, x + iu0 + uu - n - 1, y + iv0 + vv - n - 1, pr, f0x, f0y, t4x, t4y);
             ++extra;
         }
     }
@@ -421,17 +483,20 @@ static void median3x3(const int32_t *a, int h, int w, int32_t *out) {
             int32_t s[9]; int n = 0;
             for (int j = -1; j <= 1; ++j)
                 for (int i = -1; i <= 1; ++i) s[n++] = a[clampi(y + j, 0, h - 1) * w + clampi(x + i, 0, w - 1)];
-            for (int i = 1; i < 9; ++i) {  /* insertion sort of 9 */
-                int32_t t = s[i]; int j = i - 1;
-                while (j >= 0 && s[j] > t) { s[j + 1] = s[j]; --j; }
-                s[j + 1] = t;
+            /* median of 9 by the classic 19-exchange network (Paeth/Devillard): branch-free */
+            static const unsigned char net[19][2] = {
+                {1, 2}, {4, 5}, {7, 8}, {0, 1}, {3, 4}, {6, 7}, {1, 2}, {4, 5}, {7, 8}, {0, 3},
+                {5, 8}, {4, 7}, {3, 6}, {1, 4}, {2, 5}, {4, 7}, {4, 2}, {6, 4}, {4, 2}};
+            for (int q = 0; q < 19; ++q) {
+                int32_t lo = s[net[q][0]], hi = s[net[q][1]];
+                s[net[q][0]] = lo < hi ? lo : hi; s[net[q][1]] = lo < hi ? hi : lo;
             }
             out[y * w + x] = s[4];
         }
 }
 
 /* reference.compute; returns the number of points or -1 on allocation failure */
-static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
+KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
                         const params_t *p, const int32_t *pts, int npts, int cap, outs_t *o) {
     int nl = levels_used(h, w, p->levels);
     level_t lv[MAX_LEVELS];
@@ -491,20 +556,25 @@ static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
         int32_t *u = malloc((size_t)nc * 4 * sizeof(int32_t));
         if (!u) { free(grid_u); free(u8buf); free(i16buf); free(tmp); return -1; }
         int32_t *v = u + nc, *mu = u + 2 * nc, *mv = u + 3 * nc;
+        /* the cells' strongest pixels (reference.grid_points), band by band into mu/mv
+           as scratch before the median needs them */
+        int32_t *gbx = mu, *gby = mv;
+        int16_t *gbm = (int16_t *)tmp, *cm = gbm + nc;
+        uint16_t *cr = (uint16_t *)(cm + L->w);
         for (int cy = 0; cy < ny; ++cy)
-            for (int cx = 0; cx < nx; ++cx) {
-                int bx, by;
-                cell_argmax(mag + lvoff[k], L->w, cx * G, clampi((cx + 1) * G, 0, L->w), cy * G,
-                            clampi((cy + 1) * G, 0, L->h), &bx, &by);
-                int32_t du = 0, dv = 0;
-                if (grid_u) {
-                    int py = clampi((by >> 1) / G, 0, gny - 1), px = clampi((bx >> 1) / G, 0, gnx - 1);
-                    du = 2 * grid_u[py * gnx + px]; dv = 2 * grid_v[py * gnx + px];
-                }
-                int nc_, ne_; refine_out_t ro;
-                track_level(L, bx, by, p, coarse_iters, &du, &dv, &nc_, &ne_, &ro);
-                u[cy * nx + cx] = du; v[cy * nx + cx] = dv;
+            band_argmax(mag + lvoff[k], L->w, 0, L->w, cy * G, clampi((cy + 1) * G, 0, L->h), G,
+                        cm, cr, gbm + cy * nx, gbx + cy * nx, gby + cy * nx);
+        for (int c = 0; c < nc; ++c) {
+            int bx = gbx[c], by = gby[c];
+            int32_t du = 0, dv = 0;
+            if (grid_u) {
+                int py = clampi((by >> 1) / G, 0, gny - 1), px = clampi((bx >> 1) / G, 0, gnx - 1);
+                du = 2 * grid_u[py * gnx + px]; dv = 2 * grid_v[py * gnx + px];
             }
+            int nc_, ne_; refine_out_t ro;
+            track_level(L, bx, by, p, coarse_iters, &du, &dv, &nc_, &ne_, &ro);
+            u[c] = du; v[c] = dv;
+        }
         median3x3(u, ny, nx, mu);
         median3x3(v, ny, nx, mv);
         free(grid_u);
@@ -530,8 +600,28 @@ static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
     return np;
 }
 
+/* eq. 2's cost at (cx, cy): SSD of grey levels over the patch (coordinates clamped into
+   the frame unless the whole search window is inside) */
+static ALWAYS_INLINE int32_t ssd_at(const uint8_t *s1, int h, int w, const int32_t *patch, int side,
+                                    int pr, int cx, int cy, int inside) {
+    int32_t acc = 0;
+    for (int j = 0; j < side; ++j) {
+        if (inside) {
+            const uint8_t *row = s1 + (size_t)(cy - pr + j) * w + cx - pr;
+            for (int q = 0; q < side; ++q) { int32_t d = patch[j * side + q] - row[q]; acc += d * d; }
+        } else {
+            int yy = clampi(cy - pr + j, 0, h - 1);
+            for (int q = 0; q < side; ++q) {
+                int32_t d = patch[j * side + q] - s1[(size_t)yy * w + clampi(cx - pr + q, 0, w - 1)];
+                acc += d * d;
+            }
+        }
+    }
+    return acc;
+}
+
 /* robotapp.flow.fullsearch.fullsearch_reference: eq. 2 over all (2R+1)^2 displacements */
-static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, int R, int pr,
+KERNEL_ENTRY static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, int R, int pr,
                       const int32_t *pts, int np, int32_t *ou, int32_t *ov) {
     uint8_t *s = malloc(2 * (size_t)h * w);
     uint16_t *tmp = malloc((size_t)h * w * sizeof(uint16_t));
@@ -548,28 +638,19 @@ static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, in
             for (int q = 0; q < side; ++q)
                 patch[j * side + q] = s0[(size_t)clampi(y - pr + j, 0, h - 1) * w + clampi(x - pr + q, 0, w - 1)];
         int inside = x - R - 1 - pr >= 0 && x + R + 1 + pr < w && y - R - 1 - pr >= 0 && y + R + 1 + pr < h;
-        for (int v = 0; v < ge; ++v)
-            for (int u = 0; u < ge; ++u) {
-                int cx = x + u - R - 1, cy = y + v - R - 1;
-                int32_t acc = 0;
-                for (int j = 0; j < side; ++j) {
-                    if (inside) {
-                        const uint8_t *row = s1 + (size_t)(cy - pr + j) * w + cx - pr;
-                        for (int q = 0; q < side; ++q) { int32_t d = patch[j * side + q] - row[q]; acc += d * d; }
-                    } else {
-                        int yy = clampi(cy - pr + j, 0, h - 1);
-                        for (int q = 0; q < side; ++q) {
-                            int32_t d = patch[j * side + q] - s1[(size_t)yy * w + clampi(cx - pr + q, 0, w - 1)];
-                            acc += d * d;
-                        }
-                    }
-                }
-                cost[v * ge + u] = acc;
-            }
+        /* eq. 2 over the (2R+1)^2 displacements; the ring around them only where the
+           parabola of the best needs it */
+        for (int v = 1; v <= 2 * R + 1; ++v)
+            for (int u = 1; u <= 2 * R + 1; ++u)
+                cost[v * ge + u] = ssd_at(s1, h, w, patch, side, pr, x + u - R - 1, y + v - R - 1, inside);
         int32_t best = -1; int bu = 1, bv = 1;
         for (int v = 1; v <= 2 * R + 1; ++v)
             for (int u = 1; u <= 2 * R + 1; ++u)
                 if (best < 0 || cost[v * ge + u] < best) { best = cost[v * ge + u]; bu = u; bv = v; }
+        if (bu == 1) cost[bv * ge] = ssd_at(s1, h, w, patch, side, pr, x - R - 1, y + bv - R - 1, inside);
+        if (bu == 2 * R + 1) cost[bv * ge + ge - 1] = ssd_at(s1, h, w, patch, side, pr, x + R + 1, y + bv - R - 1, inside);
+        if (bv == 1) cost[bu] = ssd_at(s1, h, w, patch, side, pr, x + bu - R - 1, y - R - 1, inside);
+        if (bv == 2 * R + 1) cost[(ge - 1) * ge + bu] = ssd_at(s1, h, w, patch, side, pr, x + bu - R - 1, y + R + 1, inside);
         ou[i] = (bu - 1 - R) * 256 + parabola_q8(cost[bv * ge + bu - 1], best, cost[bv * ge + bu + 1]);
         ov[i] = (bv - 1 - R) * 256 + parabola_q8(cost[(bv - 1) * ge + bu], best, cost[(bv + 1) * ge + bu]);
     }
@@ -607,7 +688,7 @@ static PyObject *py_compute(PyObject *self, PyObject *args) {
         if (p.search_radius < 1 || p.search_radius > MAX_SEARCH_RADIUS || p.patch_radius < 0 ||
             p.patch_radius > MAX_PATCH_RADIUS || p.refine_radius < 1 ||
             p.refine_radius > MAX_REFINE_RADIUS || p.levels < 1 || p.levels > MAX_LEVELS ||
-            p.max_points < 1 || h < 1 || w < 1 || p.refine_iters < 0 || p.grid_cell_px < 0 ||
+            p.max_points < 1 || h < 1 || w < 1 || h > MAX_SIDE_PX || w > MAX_SIDE_PX || p.refine_iters < 0 || p.grid_cell_px < 0 ||
             p.coarse_refine_iters < 0) {
             PyErr_SetString(PyExc_ValueError, "parameters out of range");
             goto done;

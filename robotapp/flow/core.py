@@ -13,6 +13,8 @@ from . import reference
 log = logging.getLogger(__name__)
 
 BACKENDS = ("auto", "c", "reference")
+MAX_SIDE_PX = 32767     # the C kernel keeps row offsets in 16 bits
+_OUTPUTS = ("x", "y", "u_q8", "v_q8", "quality", "candidates", "evaluations")
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,7 @@ class FlowCore:
                 log.warning("flow: C kernel robotapp.flow._flowcore unavailable (%s); "
                             "using the NumPy reference (slow)", exc)
         self.backend = "c" if self._c is not None else "reference"
+        self._c_params = self.params.as_c_tuple()
 
     def compute(self, prev_u8: np.ndarray, curr_u8: np.ndarray, points=None) -> FlowResult:
         prev = np.asarray(prev_u8)
@@ -134,6 +137,8 @@ class FlowCore:
         if prev.ndim != 2 or prev.shape != curr.shape or prev.size == 0:
             raise ValueError(f"frames must be 2-D of one non-empty size, got {prev.shape} "
                              f"and {curr.shape}")
+        if max(prev.shape) > MAX_SIDE_PX:
+            raise ValueError(f"frames must be at most {MAX_SIDE_PX} px a side, got {prev.shape}")
         prev = np.ascontiguousarray(prev)
         curr = np.ascontiguousarray(curr)
         pts = None
@@ -149,13 +154,14 @@ class FlowCore:
             pts = np.ascontiguousarray(pts, np.int32)
         raw = self._run(prev, curr, pts)
         n = raw["x"].size
-        cand = raw["candidates"]
-        keep = raw["quality"] >= self.params.min_quality
+        cand_mean = float(raw["candidates"].mean()) if n else 0.0
+        eval_mean = float(raw["evaluations"].mean()) if n else 0.0
+        if self.params.min_quality > 0:
+            keep = raw["quality"] >= self.params.min_quality
+            raw = {k: a[keep] for k, a in raw.items()}
         return FlowResult(
-            x=raw["x"][keep], y=raw["y"][keep], u_q8=raw["u_q8"][keep],
-            v_q8=raw["v_q8"][keep], quality=raw["quality"][keep], candidates=cand[keep],
-            candidates_mean=float(cand.mean()) if n else 0.0,
-            evaluations_mean=float(raw["evaluations"].mean()) if n else 0.0,
+            x=raw["x"], y=raw["y"], u_q8=raw["u_q8"], v_q8=raw["v_q8"], quality=raw["quality"],
+            candidates=raw["candidates"], candidates_mean=cand_mean, evaluations_mean=eval_mean,
             n_tracked=n, backend=self.backend,
         )
 
@@ -163,8 +169,6 @@ class FlowCore:
         if self._c is None:
             return reference.compute(prev, curr, pts, self.params)
         cap = len(pts) if pts is not None else self.params.max_points
-        names = ("x", "y", "u_q8", "v_q8", "quality", "candidates", "evaluations")
-        out = {k: np.zeros(cap, np.int32) for k in names}
-        n = self._c.compute(prev, curr, prev.shape[0], prev.shape[1], self.params.as_c_tuple(),
-                            pts, *(out[k] for k in names))
-        return {k: a[:n] for k, a in out.items()}
+        block = np.empty((len(_OUTPUTS), cap), np.int32)   # one allocation for the seven outputs
+        n = self._c.compute(prev, curr, prev.shape[0], prev.shape[1], self._c_params, pts, *block)
+        return dict(zip(_OUTPUTS, block[:, :n]))

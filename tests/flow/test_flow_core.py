@@ -179,6 +179,9 @@ def test_compute_rejects_bad_inputs():
         core.compute(a, a, points=np.array([1.0, 2.0]))
     with pytest.raises(ValueError, match="backend"):
         FlowCore(FlowParams(), backend="gpu")
+    tall = np.zeros((32768, 1), np.uint8)   # the C kernel keeps rows in 16 bits
+    with pytest.raises(ValueError, match="32767"):
+        core.compute(tall, tall)
 
 
 def test_falls_back_to_reference_with_one_warning(monkeypatch, caplog):
