@@ -17,10 +17,14 @@ from hal.linux._haptic import PatternPlayer
 from hal.schema import setting
 from hal.settings import HapticSettings
 
+# Register map, MODE values and bits as in the TI DRV2605L datasheet (SLOS854) register map,
+# checked against Linux drivers/input/misc/drv260x.c and Adafruit_DRV2605.h: WAV_FRM_SEQ1..8
+# are 0x04-0x0B, GO 0x0C; CONTROL3 bit 5 ERM_OPEN_LOOP, bit 3 DATA_FORMAT_RTP (1 = unsigned).
 STATUS, MODE, RTP_INPUT, LIBRARY_SEL, WAV_FRM_SEQ1, GO = 0x00, 0x01, 0x02, 0x03, 0x04, 0x0C
 RATED_VOLTAGE, OD_CLAMP, FEEDBACK, CONTROL3 = 0x16, 0x17, 0x1A, 0x1D
 MODE_INTERNAL_TRIGGER, MODE_RTP, STANDBY = 0, 5, 0x40
-DEVICE_IDS = {3: "DRV2605", 4: "DRV2604", 6: "DRV2604L", 7: "DRV2605L"}
+DEVICE_IDS = {3: "DRV2605", 4: "DRV2604", 6: "DRV2604L", 7: "DRV2605L"}   # STATUS bits 7..5
+LRA_LIBRARY = 6          # LIBRARY_SEL 1-5 = TS2200 ERM libraries A-E, 6 = LRA, 7 = ERM library F
 
 
 def parse_sequence(text: str) -> list[int]:
@@ -47,14 +51,20 @@ def parse_sequence(text: str) -> list[int]:
 class Drv2605lSettings(HapticSettings):
     bus: int = setting(1, ge=0)
     address: int = setting(0x5A, ge=0x5A, le=0x5A, doc="fixed by the chip")
-    library: int = setting(1, ge=1, le=7, doc="ERM library 1..5 (A..E) or 7 (F); match the motor's rise time")
+    library: int = setting(1, ge=1, le=7,
+                           doc="ERM library 1..5 (A..E) or 7 (F), not 6 (LRA): match the motor's rise time")
     rated_voltage_v: float = setting(3.0, gt=0, le=5.6, doc="the ERM motor's rated voltage")
     overdrive_clamp_v: float = setting(3.3, gt=0, le=5.6)
-    # pattern name = sequencer slots (TI ERM library: 1 strong click, 10 double click,
-    # 12 triple click, 15 750 ms alert); patterns not named here play in RTP mode
+    # pattern name = sequencer slots. Effect ids from the DRV2605L datasheet's "Waveform
+    # Library Effects List" (section 11.2; the same numbering in the drv2605 crate's Effect
+    # enum and the Adafruit_DRV2605 examples): 1 Strong Click 100%, 10 Double Click 100%,
+    # 12 Triple Click 100%, 15 750 ms Alert 100%.
+    # Patterns not named here play their own steps in RTP mode.
     library_patterns: tuple[str, ...] = setting(("ack=1", "turn=10", "fault=12,w250,12", "stop=15"))
 
     def __post_init__(self):
+        if self.library == LRA_LIBRARY:
+            raise ValueError("library: 6 is the LRA library; this backend drives an ERM motor (use 1..5 or 7)")
         for entry in self.library_patterns:
             name, eq, seq = entry.partition("=")
             if not eq or not name:

@@ -12,7 +12,7 @@ DRIVERS = {
     ("haptic", "sim"): ("hal.sim.devices:SimHaptic", None),
     ("cane", "sim"): ("hal.sim.devices:SimCane", "hal.sim.devices:SimCaneSettings"),
     ("speech_out", "sim"): ("hal.sim.devices:SimSpeechOut", None),
-    ("speech_in", "sim"): ("hal.sim.devices:SimSpeechIn", "hal.sim.devices:SimSpeechInSettings"),
+    ("speech_in", "sim"): ("hal.sim.speech:SimSpeechIn", "hal.sim.speech:SimSpeechInSettings"),
     ("gps", "sim"): ("hal.sim.devices:SimGps", "hal.sim.devices:SimGpsSettings"),
     ("battery", "sim"): ("hal.sim.devices:SimBattery", "hal.sim.devices:SimBatterySettings"),
 }

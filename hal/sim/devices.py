@@ -16,11 +16,11 @@ import numpy as np
 from hal.clocks import VirtualClock
 from hal.errors import ConfigError, DeviceBadData, DeviceDisconnected, DeviceError, DeviceTimeout
 from hal.interfaces import (BatterySample, CameraInfo, CaneSample, EncoderSample, Frame, GpsFix, GyroSample,
-                            HapticPattern, PRIORITY_INFO, Utterance)
+                            HapticPattern, PRIORITY_INFO)
 from hal.mock.devices import History
 from hal.schema import setting
 from hal.settings import (BatterySettings, CameraSettings, CaneSettings, ClockSettings, DriveSettings, GpsSettings,
-                          GyroSettings, HapticSettings, SpeechInSettings, SpeechOutSettings, camera_info)
+                          GyroSettings, HapticSettings, SpeechOutSettings, camera_info)
 from hal.sim.render import CameraModel, FrameTruth, Renderer
 from hal.sim.scenario import load_scenario
 from hal.sim.world import World, _H_AL, _H_AR, _H_OM, _H_V
@@ -408,6 +408,7 @@ class SimCane(_Periodic):
 
     def __init__(self, settings: SimCaneSettings, ctx):
         super().__init__(ctx, settings.rate_hz)
+        self._last: CaneSample | None = None
 
     def read(self) -> CaneSample | None:
         now = self._now()
@@ -416,7 +417,10 @@ class SimCane(_Periodic):
             raise DeviceDisconnected("cane", "the handle's cable is unplugged")
         raise_bus_fault(w, "cane", now)
         idx = self._index(now)
-        return CaneSample(self._t(idx), idx, w.upper, w.lower, w.user_grip)
+        # one sample per seq: a repeated seq must be a repeated sample (hal.interfaces)
+        if self._last is None or self._last.seq != idx:
+            self._last = CaneSample(self._t(idx), idx, w.upper, w.lower, w.user_grip)
+        return self._last
 
 
 class SimHaptic:
@@ -489,39 +493,7 @@ class SimSpeechOut:
         self.closed = True
 
 
-@dataclass(frozen=True)
-class SimSpeechInSettings(SpeechInSettings):
-    latency_ms: float = setting(250.0, ge=0, le=5000, doc="end of the utterance to the recognised text")
-
-
-class SimSpeechIn:
-    """The scenario's spoken phrases as recognised text (through the real recogniser on
-    synthesised audio once the speech team routes it; as text until then)."""
-    role = "speech_in"
-
-    def __init__(self, settings: SimSpeechInSettings, ctx):
-        self.world = _world(ctx)
-        self.clock = ctx.clock
-        self.latency_ns = int(settings.latency_ms * 1e6)
-        self._next = 0
-        self._seq = 0
-        self.closed = False
-
-    def poll(self) -> list[Utterance]:
-        now = self.clock.now_ns()
-        self.world.sync(now)
-        raise_bus_fault(self.world, "speech_in", now)
-        script = self.world.speech_script
-        out = []
-        while self._next < len(script) and script[self._next][0] + self.latency_ns <= now:
-            end_ns, text, conf = script[self._next]
-            self._next += 1
-            self._seq += 1
-            out.append(Utterance(end_ns, self._seq, text, conf))
-        return out
-
-    def close(self) -> None:
-        self.closed = True
+# SpeechIn (the user's voice through espeak-ng and the real recogniser): hal/sim/speech.py
 
 
 # ---------------------------------------------------------------- gps, battery
@@ -583,16 +555,20 @@ class SimBattery(_Periodic):
         self.settings = settings
         w = self.world
         w.battery_capacity_wh, w.idle_w, w.motor_w_per_rps = settings.capacity_wh, settings.idle_w, settings.motor_w_per_rps
+        self._last: BatterySample | None = None
 
     def read(self) -> BatterySample | None:
         now = self._now()
         w = self.world
         raise_bus_fault(w, "battery", now)
         idx = self._index(now)
+        if self._last is not None and self._last.seq == idx:
+            return self._last          # one sample per seq, as a monitor converts at its rate
         s = self.settings
         frac = w.battery_fraction
         if w.fault_active("battery-low", now):
             frac = min(frac, 0.05)
         ocv = s.empty_v + (s.full_v - s.empty_v) * frac
         current = w.power_w / max(ocv, 1.0)
-        return BatterySample(self._t(idx), idx, ocv - s.internal_ohm * current, frac, current)
+        self._last = BatterySample(self._t(idx), idx, ocv - s.internal_ohm * current, frac, current)
+        return self._last

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -73,30 +72,8 @@ def have_espeak() -> bool:
 
 def synthesise(text: str, voice: str, speed_wpm: int, pitch: int) -> np.ndarray:
     """espeak-ng -> float32 mono at 16 kHz."""
-    from hal.linux.speech.recognizer import resample_to_16k
-    proc = subprocess.run(["espeak-ng", "-v", voice, "-s", str(speed_wpm), "-p", str(pitch), "--stdout", text],
-                          capture_output=True, timeout=30)
-    if proc.returncode != 0:
-        raise RuntimeError(f"espeak-ng failed ({proc.returncode}): {proc.stderr.decode(errors='replace')}")
-    rate, pcm = _parse_wav(proc.stdout)
-    return resample_to_16k(pcm, rate).astype(np.float32) / 32768.0
-
-
-def _parse_wav(data: bytes) -> tuple[int, np.ndarray]:
-    # espeak-ng --stdout writes a streaming header (sizes 0x7fffffff): walk the chunks by hand
-    if data[:4] != b"RIFF" or data[8:12] != b"WAVE":
-        raise RuntimeError("espeak-ng did not write a WAV stream")
-    pos, rate = 12, None
-    while pos + 8 <= len(data):
-        cid, size = data[pos:pos + 4], int.from_bytes(data[pos + 4:pos + 8], "little")
-        if cid == b"fmt ":
-            rate = int.from_bytes(data[pos + 12:pos + 16], "little")
-        if cid == b"data":
-            body = data[pos + 8:]
-            body = body[: len(body) // 2 * 2]
-            return rate or 22050, np.frombuffer(body, "<i2")
-        pos += 8 + size
-    raise RuntimeError("no data chunk in espeak-ng output")
+    from hal.linux.speech.say import synthesise_16k
+    return synthesise_16k(text, voice, speed_wpm, pitch).astype(np.float32) / 32768.0
 
 
 def _pink(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -163,3 +163,40 @@ class EspeakSpeechOut:
                 log.error("speech out: %s", self._error)
                 return
             self.spoken = (self.spoken + [text])[-20:]
+
+
+def parse_wav_stream(data: bytes, role: str = "speech_out") -> tuple[int, "np.ndarray"]:
+    """(rate_hz, int16 samples) of espeak-ng's --stdout WAV. It writes a streaming header
+    (sizes 0x7fffffff), so the chunks are walked by hand and the data runs to the end."""
+    import numpy as np
+    if data[:4] != b"RIFF" or data[8:12] != b"WAVE":
+        raise DeviceError(role, "espeak-ng did not write a WAV stream")
+    pos, rate = 12, None
+    while pos + 8 <= len(data):
+        cid, size = data[pos:pos + 4], int.from_bytes(data[pos + 4:pos + 8], "little")
+        if cid == b"fmt ":
+            rate = int.from_bytes(data[pos + 12:pos + 16], "little")
+        if cid == b"data":
+            body = data[pos + 8:]
+            return rate or 22050, np.frombuffer(body[: len(body) // 2 * 2], "<i2")
+        pos += 8 + size
+    raise DeviceError(role, "no data chunk in espeak-ng's output")
+
+
+def synthesise_16k(text: str, voice: str, rate_wpm: int, pitch: int = 50, espeak: str = "espeak-ng",
+                   timeout_s: float = 30.0, role: str = "speech_out") -> "np.ndarray":
+    """text spoken by espeak-ng -> int16 mono at 16 kHz (the recogniser's rate): for the
+    simulator's user and for test sets. DeviceError when espeak-ng is missing or fails."""
+    from hal.linux.speech.recognizer import resample_to_16k
+    if shutil.which(espeak) is None:
+        raise DeviceDisconnected(role, f"{espeak} not found (apt-get install espeak-ng)")
+    try:
+        proc = subprocess.run([espeak, "-v", voice, "-s", str(rate_wpm), "-p", str(pitch), "--stdout", "--", text],
+                              capture_output=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        raise DeviceError(role, f"espeak-ng took over {timeout_s:g} s for {text!r}") from None
+    if proc.returncode != 0:
+        raise DeviceError(role, f"espeak-ng exited with {proc.returncode}: "
+                          f"{proc.stderr.decode(errors='replace').strip()[:200]}")
+    rate, pcm = parse_wav_stream(proc.stdout, role)
+    return resample_to_16k(pcm, rate)

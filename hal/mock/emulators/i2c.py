@@ -247,11 +247,22 @@ class Drv2605l(RegisterChip):
     playing and clears itself at the end. `drive` records (t_s, level 0..1) as the motor saw it."""
 
     address = 0x5A
-    # the library effects this emulation knows, with their lengths (TI ERM library A)
+    # Strength of every library effect 1..123, from the percentages in the DRV2605L datasheet's
+    # "Waveform Library Effects List" (section 11.2; e.g. 1 Strong Click 100%, 2 Strong Click
+    # 60%, 48 Buzz 2 80%, 119 Smooth Hum 1 50%); a ramp at its peak.
+    EFFECT_LEVEL = dict(enumerate((
+        1.0, .6, .3, 1.0, .6, .3, 1.0, .6, .3, 1.0, .6, 1.0, .6, 1.0, 1.0, 1.0,   # 1-16 clicks, bumps, alerts
+        1.0, .8, .6, .3, 1.0, .8, .6, 1.0, .8, .6,                                 # 17-26 clicks, ticks
+        1.0, .8, .6, .3, 1.0, .8, .6, 1.0, .8, .6,                                 # 27-36 short doubles
+        1.0, .8, .6, .3, 1.0, .8, .6, 1.0, .8, .6,                                 # 37-46 long doubles
+        1.0, .8, .6, .4, .2, 1.0, .6, 1.0, .6, 1.0, .6,                            # 47-57 buzz, pulsing
+        1.0, .8, .6, .4, .2, .1, 1.0, .8, .6, .4, .2, .1,                          # 58-69 transition click, hum
+        *(1.0,) * 24, *(0.5,) * 24,                                                # ramps: 70-93 100%, 94-117 50%
+        1.0, .5, .4, .3, .2, .1), start=1))                                        # 118 long buzz, 119-123 smooth hum
+    # Lengths: 15 and 16 are 750 and 1000 ms by name; the list gives no others, so these are
+    # estimates, and 118 ("long buzz for programmatic stopping") buzzes until GO is cleared.
     EFFECT_S = {1: 0.06, 4: 0.04, 10: 0.25, 12: 0.4, 14: 0.2, 15: 0.75, 16: 1.0, 24: 0.03,
                 47: 0.3, 48: 0.3, 49: 0.3, 50: 0.3, 51: 0.3, 118: 10.0}
-    EFFECT_LEVEL = {1: 1.0, 4: 1.0, 10: 1.0, 12: 1.0, 14: 1.0, 15: 1.0, 16: 1.0, 24: 1.0,
-                    47: 1.0, 48: 0.8, 49: 0.6, 50: 0.4, 51: 0.2, 118: 1.0}
 
     def __init__(self, clock=None, address: int | None = None, device_id: int = 7):
         self.clock = clock
@@ -319,6 +330,8 @@ class Drv2605l(RegisterChip):
         self.regs[reg] = value
         if reg == 0x0C and value & 1 and not self.standby() and self.mode() == 0:
             self._go()
+        elif reg == 0x0C and not value & 1:       # clearing GO cancels the sequence (TI E2E thread 800585)
+            self._seq_end_s = min(self._seq_end_s, _now_s(self.clock))
         self._level(self.level_now())
 
     def _go(self) -> None:
