@@ -98,6 +98,7 @@ class MovingParams:
     omega_sigma_rps: float = setting(0.01, ge=0, doc="egomotion yaw-rate sigma when the egomotion gives none")
     along_sigma_rel: float = setting(0.03, ge=0, doc="egomotion: sigma of the travelled distance per m travelled (odometry scale, clock offset)")
     yaw_sigma_rel: float = setting(0.05, ge=0, doc="egomotion: sigma of the turned angle per rad turned (gyro scale, clock offset)")
+    yaw_rate_change_sigma_s: float = setting(0.01, ge=0, doc="egomotion: sigma of the turned angle per rad/s the turn rate changed over the flow's frames (the heading is integrated from gyro samples a loop period apart, so it leads or lags in every change of turn rate)")
     attitude_sigma_rad: float = setting(0.0005, ge=0, doc="unmodelled pitch/roll change per frame (eq. 2 sigma_R)")
     grad_sigma1: float = setting(0.08, ge=0, doc="eq. 9 sigma_1: flow-error variance per pixel, px^2")
     grad_sigma2: float = setting(4.0, gt=0, doc="eq. 9 sigma_2: temporal-derivative noise variance, grey^2")
@@ -373,6 +374,13 @@ class CameraGeometry:
 
 # ------------------------------------------------------------------ the detector
 
+def _rate_change_rps(frames) -> float:
+    """How much the turn rate changed over the frames of a flow window (max - min of the
+    per-frame yaw rates, the earlier window's last rate included when known)."""
+    rates = [e.omega_rps for _, e in frames if e is not None]
+    return max(rates) - min(rates) if len(rates) > 1 else 0.0
+
+
 def _sym2_inv(a, b, c):
     """Inverse of [[a, b], [b, c]] elementwise: (a', b', c'), det."""
     det = np.maximum(a * c - b * b, 1e-12)
@@ -428,6 +436,22 @@ class MovingObjectDetector:
         if self._flow is None:
             return cv2.calcOpticalFlowFarneback(gray, prev_gray, None, 0.5, 3, 13, 3, 5, 1.1, 0)
         return self._flow.calc(gray, prev_gray, None)
+
+    def derotated_flow(self, gray: np.ndarray, base: np.ndarray, A: list[np.ndarray]):
+        """Measured flow with the robot's rotation taken out first: the base image is warped by
+        the rotation part of eq. 1 (each pixel's ray R x, the point at infinity, through the
+        lens), the dense flow measures only what is left (parallax and independent motion, a few
+        px: a turn of 0.8 rad/s shifts the view by ~20 px between runs, more than DIS follows on
+        weak texture), and each match is mapped back into the base image. Returns the residual
+        flow (H, W, 2) and, per pixel of gray, where it was found in base (mu, mv), px."""
+        g = self.geom
+        ui, vi, _, _, _ = g.project_fast(A[0], A[1], A[2])
+        warped = cv2.remap(base, ui, vi, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        flow = self.measured_flow(gray, warped)
+        mx, my = g.u32 + flow[..., 0], g.v32 + flow[..., 1]
+        mu = cv2.remap(ui, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mv = cv2.remap(vi, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return flow, mu, mv
 
     def stereo_inverse_depth(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """SGBM disparity of the left image -> camera-z inverse depth, NaN where unmatched."""
@@ -516,22 +540,21 @@ class MovingObjectDetector:
         # few ms between the image's and the egomotion's clocks): relative sigmas
         motion = dataclasses.replace(
             motion, along_sigma_m=math.hypot(motion.along_sigma_m, p.along_sigma_rel * math.hypot(motion.x_m, motion.y_m)),
-            yaw_sigma_rad=math.hypot(motion.yaw_sigma_rad, p.yaw_sigma_rel * abs(motion.yaw_rad)))
+            yaw_sigma_rad=math.hypot(motion.yaw_sigma_rad, p.yaw_sigma_rel * abs(motion.yaw_rad),
+                                     p.yaw_rate_change_sigma_s * _rate_change_rps(frames)))
         self.tracker.predict(ego.dt_s, ego.v_mps, ego.omega_rps, sv, sw)
         if len(frames) <= 1:
             return MovingResult(mask=np.zeros((g.height, g.width), bool), blobs=[], tracks=self.tracker.update([]),
                                 scale=p.scale)
-        flow = self.measured_flow(gray, base)
-        fu, fv = flow[..., 0], flow[..., 1]
-        mu = g.u32 + fu
-        mv = g.v32 + fv
+        R, t = g.camera_motion(motion)
+        t32 = t.astype(np.float32)
+        A = g.rotated_rays(R)                       # R x per pixel
+        flow, mu, mv = self.derotated_flow(gray, base, A)
+        fu, fv = flow[..., 0], flow[..., 1]         # what the dense flow itself had to find
         ca, cb, cc = self.gradient_covariance(gray)
         # quantisation (eq. 2 sigma_x, sigma_y) and the flow method's error growing with the flow
         q2 = np.float32(p.quantisation_sigma_px ** 2) + np.float32(p.flow_sigma_rel ** 2) * (fu * fu + fv * fv)
         ca, cc = ca + q2, cc + q2
-        R, t = g.camera_motion(motion)
-        t32 = t.astype(np.float32)
-        A = g.rotated_rays(R)                       # R x per pixel
         dA, dT = self._ego_generators(motion, R, t)  # eq. 2: d(R x)/d e_k, dt/d e_k, times sigma_k
 
         # Gaussian depth (stereo or given), NaN where unknown
@@ -578,7 +601,15 @@ class MovingObjectDetector:
         bound_row = np.clip(contact_row + p.contact_margin_px, 0, g.height - 1)
         cols = np.arange(g.width)
         rho_contact = g.rho_floor[np.clip(contact_row, 0, g.height - 1), cols]    # for positions
-        rho_bound = (rho_f[bound_row, cols] * np.float32(1 + p.contact_tolerance)).astype(np.float32)
+        # the floor test cannot tell the floor from a surface slightly nearer (less so the
+        # slower the robot moves): the true contact may lie that much lower, so the bound
+        # takes the test's resolution in inverse depth on top of the contact's floor depth
+        rho_c = rho_f[bound_row, cols]
+        rho_res = self._rho_resolution(bound_row, ca, cb, cc, A, t32, dA, dT, rho_c,
+                                       np.float32(p.floor_sigma_rel) * rho_c)
+        rho_near = rho_f[g.height - 1, cols]        # the nearest floor in view
+        rho_bound = (np.minimum(rho_c + rho_res, np.maximum(rho_near, rho_c))
+                     * np.float32(1 + p.contact_tolerance)).astype(np.float32)
         # neighbouring columns share the nearest contact: object edges are ragged
         rho_bound = cv2.dilate(rho_bound[None, :], np.ones((1, 5), np.uint8))[0]
         zero = np.float32(0.0)
@@ -655,6 +686,32 @@ class MovingObjectDetector:
             dA.append(None if dR is None else g.rotated_rays(dR))
             dT.append(dt.astype(np.float32))
         return dA, dT
+
+    def _rho_resolution(self, rows, ca, cb, cc, A, t, dA, dT, rho, srho):
+        """Per column i, at pixel (rows[i], i) and inverse depth rho[i]: the change of inverse
+        depth the static prediction must undergo before the floor test (d^2 > contact_gate_chi2)
+        can see it, sqrt(lambda / J^T C^-1 J), with J = d(u', v')/d rho (eq. 1) and C = Sigma_p
+        + Sigma_v there (eq. 2 and 9)."""
+        g = self.geom
+        cols = np.arange(rows.shape[0])
+        fx, fy = np.float32(g.fx), np.float32(g.fy)
+        a0, a1, a2 = (A[k][rows, cols] + rho * t[k] for k in range(3))
+        iz = 1.0 / np.maximum(a2, np.float32(1e-6))
+        xp, yp = a0 * iz, a1 * iz
+        su, sv_ = fx * iz, fy * iz
+        ju = su * (t[0] - xp * t[2])
+        jv = sv_ * (t[1] - yp * t[2])
+        a = ca[rows, cols] + (ju * srho) ** 2
+        b = cb[rows, cols] + ju * jv * srho * srho
+        c = cc[rows, cols] + (jv * srho) ** 2
+        for dAk, dtk in zip(dA, dT):
+            d0, d1, d2_ = (rho * dtk[k] + (0 if dAk is None else dAk[k][rows, cols]) for k in range(3))
+            du = su * (d0 - xp * d2_)
+            dv = sv_ * (d1 - yp * d2_)
+            a, b, c = a + du * du, b + du * dv, c + dv * dv
+        ia, ib, ic, _ = _sym2_inv(a, b, c)
+        jcj = ia * ju * ju + np.float32(2) * ib * ju * jv + ic * jv * jv
+        return np.sqrt(np.float32(self.p.contact_gate_chi2) / np.maximum(jcj, np.float32(1e-12))).astype(np.float32)
 
     def _gate(self, mu, mv, ca, cb, cc, A, t, dA, dT, rho_lo, rho_hi, srho):
         """Eq. 10 against the nearest static prediction: the segment x(rho), rho in [lo, hi]

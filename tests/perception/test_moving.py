@@ -252,3 +252,42 @@ def test_stage_runs_every_other_frame_and_reports_tracks_on_every_frame():
     # a gap in the frames resets it: no tracks across the gap
     img = render(world, CAM, 3.0, (1.8, 0.0, 0.0), rng=rng)[0]
     assert stage.process(Frame(int(3.0 * 1e9), 99, img), _Ego(v)) == [] and not stage.ran
+
+
+def test_fast_turn_in_place_of_a_static_scene_flags_no_people():
+    """A 0.8 rad/s turn in place shifts the view ~40 px over the flow's frames, more than the
+    dense flow follows on weak texture: the rotation is taken out before the flow is measured
+    (derotated_flow), so the static scene still fits and no track is confirmed."""
+    world = World(cylinders=[Cylinder(3.0, -0.8, radius_m=0.25, height_m=2.0, seed=3)], backdrop_radius_m=12.0)
+    fractions = []
+    for _k, _pose, res, _sid in drive(world, 10, v_mps=0.0, omega_rps=0.8):
+        fractions.append(res.mask.mean())
+        assert not res.confirmed
+    assert np.mean(fractions) < 0.01, fractions
+
+
+def test_derotated_flow_leaves_only_the_parallax_of_a_turn():
+    """A turn about the axle, warped by its own rotation: what the dense flow still has to find
+    is the small parallax of the camera's lever arm, a fraction of the turn's own shift."""
+    world = World(cylinders=[], backdrop_radius_m=12.0)
+    det = MovingObjectDetector(CAM.info(), CAM.settings(), MovingParams(scale=1.0))
+    g = det.geom
+    rng = np.random.default_rng(2)
+    base = render(world, CAM, 0.0, (0.0, 0.0, 0.0), rng=rng)[0]
+    yaw = 0.12
+    img = render(world, CAM, 0.2, (0.0, 0.0, yaw), rng=rng)[0]
+    R, t = g.camera_motion(PlanarMotion(0.0, 0.0, yaw, 0.2, 0.0, 0.0))
+    flow, mu, _mv = det.derotated_flow(img, base, g.rotated_rays(R))
+    inner = (slice(40, g.height - 40), slice(60, g.width - 60))
+    turn_px = np.median(np.abs(mu[inner] - g.u[inner]))
+    assert turn_px > 10                                             # the turn itself was large
+    assert np.median(np.abs(flow[inner][..., 0])) < 0.15 * turn_px
+
+
+def test_slow_approach_of_a_static_box_is_not_a_moving_object():
+    """At walking-start speed the floor test cannot tell a box's lower part from the floor; the
+    contact bound takes that resolution in (_rho_resolution), so the box is not 'nearer than
+    its contact' and no track is confirmed."""
+    world = World(cylinders=[Cylinder(1.8, -0.5, radius_m=0.35, height_m=0.9, seed=4)], backdrop_radius_m=12.0)
+    for _k, _pose, res, _sid in drive(world, 14, v_mps=0.25):
+        assert not res.confirmed
