@@ -14,11 +14,18 @@ After the conflict the cap rises again with `resume_accel_mps2`. The user hears 
 the encounter ("person ahead", "person crossing from the left", "... right") when a yield for
 it starts, and feels the "stop" pattern when the robot comes to a wait. The supervisor keeps
 its authority: GuideRobot.act() still caps what this returns.
+
+Tracks that left the view (MovingStage.tracks with predicted_s > 0: carried at constant
+velocity, their covariance growing, for a bounded time) count too, with their uncertainty as
+a margin on the collision distance: a person crossing faster than robot speed x tan(half the
+field of view) on a collision course drifts out of the view's side before the contact.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from hal.interfaces import PRIORITY_NAVIGATION
 from hal.schema import setting
@@ -39,6 +46,8 @@ class YieldParams:
     resume_accel_mps2: float = setting(0.5, gt=0, doc="the cap rises no faster than this after a yield")
     min_assess_speed_mps: float = setting(0.5, ge=0, doc="assess encounters as if going at least this fast")
     repeat_s: float = setting(6.0, gt=0, doc="the same message is not repeated within this time")
+    unseen_sigmas: float = setting(1.0, ge=0, doc="a person predicted out of view (Track.predicted_s > 0) is a collision course when its closest approach is within collision_distance_m plus this many position sigmas")
+    unseen_margin_max_m: float = setting(0.8, ge=0, doc="... that margin at most (a long-lost track does not stop the robot for ever)")
     encounter: EncounterParams = field(default_factory=EncounterParams)
 
 
@@ -77,8 +86,12 @@ class YieldPolicy:
         half = p.encounter.path_half_width_m
         for e, tr in zip(assess_tracks(tracks, v, p.encounter), [t for t in tracks if t.confirmed]):
             x, y = tr.position_m
-            in_path_near = 0 < x < p.ahead_range_m and abs(y) <= half
-            if not (e.collision or in_path_near):
+            margin = self._unseen_margin(tr)
+            in_path_near = 0 < x < p.ahead_range_m and abs(y) <= half + margin
+            # a person out of view is where its prediction says, give or take its uncertainty
+            collision = e.collision or (margin > 0 and e.closest_distance_m < p.encounter.collision_distance_m + margin
+                                        and x + (tr.velocity_mps[0] - v) * e.time_to_closest_s >= -0.2)
+            if not (collision or in_path_near):
                 continue
             if in_path_near or e.time_to_closest_s <= p.wait_time_s or math.hypot(x, y) <= p.wait_range_m:
                 c = 0.0
@@ -87,6 +100,14 @@ class YieldPolicy:
             if c < cap or worst is None:
                 cap, worst = c, e
         return cap, worst
+
+    def _unseen_margin(self, tr) -> float:
+        """0 for a track the camera sees; for one predicted out of view, its position sigma
+        (largest axis) times unseen_sigmas, at most unseen_margin_max_m."""
+        if getattr(tr, "predicted_s", 0.0) <= 0:
+            return 0.0
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(tr.position_cov_m2)).max()), 0.0))
+        return min(self.p.unseen_sigmas * sigma, self.p.unseen_margin_max_m)
 
     # -------------------------------------------------------------- per tick
     def apply(self, now_ns: int, tracks, v_mps: float, omega_rps: float) -> YieldDecision:

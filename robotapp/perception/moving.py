@@ -91,6 +91,8 @@ class MovingParams:
     max_gap_s: float = setting(0.5, gt=0, doc="a longer gap between frames resets the detector and its tracks")
     report_max_misses: int = setting(3, ge=0, doc="a confirmed track coasting longer than this many runs is not reported")
     report_max_speed_mps: float = setting(3.0, gt=0, doc="a track faster than this over the ground is not reported (no walker)")
+    predict_unseen_s: float = setting(2.0, ge=0, doc="a confirmed track no longer reported is predicted (constant velocity, growing covariance) this long for guidance")
+    unseen_accel_sigma_mps2: float = setting(0.5, gt=0, doc="a walker's acceleration sigma while predicted out of view (a person turns or stops within a step or two)")
     report_max_range_m: float = setting(6.5, gt=0, doc="a track farther than this is not reported: the monocular range (floor contact) is too coarse there, and guidance looks nearer")
     gate_chi2: float = setting(CHI2_2DOF_ALPHA_0_1, gt=0, doc="lambda: chi-squared gate on d^2 (alpha = 0.1, 2 dof)")
     quantisation_sigma_px: float = setting(0.29, ge=0, doc="pixel quantisation, 1/sqrt(12) px (eq. 2 sigma_x, sigma_y)")
@@ -127,6 +129,8 @@ class MovingParams:
     contact_method: Literal["bottom", "d2", "contact"] = setting("bottom", doc="monocular blob position: its lowest rows, the d^2 step below it, or the floor-contact rows of its columns")
     range_sigma_m: float = setting(0.05, ge=0, doc="absolute range sigma of a blob position")
     contact_smear_px: float = setting(2.0, ge=0, doc="monocular contact: the dense flow's smear below an object's foot, px of the full image (the camera's optics and the object's size in it, not the work scale, set it)")
+    contact_sigma_px: float = setting(1.0, ge=0, doc="monocular contact: its pixel sigma beyond the work image's quantisation (the smear's spread), px of the full image; carried to a range sigma through the ground plane")
+    near_min_range_m: float = setting(0.2, ge=0, doc="monocular: a blob cut by the bottom of the view has its seen surface between this floor range from the camera and that of the view's lowest row")
     contact_percentile: float = setting(50.0, ge=0, le=100, doc="monocular contact: percentile of the blob's per-column lowest rows")
     noise_sigma_grey: float | None = setting(None, doc="camera noise sigma, grey levels at scale 1; None: estimated per frame")
     min_object_height_m: float = setting(0.5, ge=0, doc="size prior (monocular): a blob must reach this high where it stands")
@@ -644,7 +648,15 @@ class MovingObjectDetector:
         if np.count_nonzero(mask) > p.max_moving_fraction * np.count_nonzero(self._border):
             blobs = []            # the image does not fit the egomotion: no detections this run
         else:
-            blobs = self._blobs(mask, d2, kn, rg, rho_contact, d2_floor, contact_row)
+            # per column, the lowest row the view can show a moving object in: the border, the
+            # rows whose static prediction leaves the base image, and the band near the bottom
+            # that the ROI takes for floor height at that row's nearest depth bound
+            view = self._border & self._inside(u0, v0) & self._inside(u1, v1)
+            vb = np.where(view, self._row, -1).max(axis=0)
+            zb = 1.0 / np.maximum(rho_hi[np.clip(vb, 0, g.height - 1), np.arange(g.width)], np.float32(1e-6))
+            above = view & (np.float32(g.mount_m[2]) + g.ray_r32[2] * zb[None, :] > np.float32(p.floor_height_m))
+            view_bottom = np.where(above, self._row, -1).max(axis=0)
+            blobs = self._blobs(mask, d2, kn, rg, rho_contact, d2_floor, contact_row, view_bottom)
         meas = [Measurement(b.position_m, b.position_cov_m2, i) for i, b in enumerate(blobs)]
         tracks = self.tracker.update(meas)
         for tr in tracks:
@@ -779,7 +791,7 @@ class MovingObjectDetector:
         out.ravel()[idx] = tall[cell]
         return out
 
-    def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None, contact_row=None) -> list[Blob]:
+    def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None, contact_row=None, view_bottom=None) -> list[Blob]:
         p, g = self.p, self.geom
         n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
         min_area = max(1, int(round(p.min_blob_area_px * p.scale * p.scale)))
@@ -792,7 +804,8 @@ class MovingObjectDetector:
             ys, xs = np.nonzero(labels == k)
             uc = float(np.median(xs))
             kn = known[ys, xs]
-            pos = None
+            pos = far_pos = None
+            s_geo = 0.0
             known_pos = False
             if kn.sum() >= max(5, area // 4):
                 # stereo / given depth: the median 3-D point of the blob
@@ -821,12 +834,26 @@ class MovingObjectDetector:
                 cols_ = xs - xs.min()
                 bottom = np.full(cols_.max() + 1, -1)
                 np.maximum.at(bottom, cols_, ys)
-                # the dense flow smears the object's motion onto the floor below it: take the
-                # smear off (contact_smear_px, at scale 1)
-                vi = float(np.percentile(bottom[bottom >= 0], p.contact_percentile)) - p.contact_smear_px * p.scale
-                pos = g.floor_point_sub(uc, max(vi, float(y0_blob)))
-                if pos is None:
-                    continue      # its foot is above the horizon: no floor contact to place it by
+                seen = bottom >= 0
+                cut = view_bottom is not None and bool(np.median(
+                    bottom[seen] >= view_bottom[xs.min() + np.flatnonzero(seen)]))
+                if cut:
+                    # its foot is below what the view can show (the image bottom, or the rows the
+                    # motion uncovered): the contact is only a bound, range <= that row's floor range
+                    near = self._below_view(uc, float(np.median(bottom[seen])))
+                    if near is None:
+                        continue
+                    pos, s_geo, far_pos = near
+                else:
+                    # the dense flow smears the object's motion onto the floor below it: take the
+                    # smear off (contact_smear_px, at scale 1)
+                    vi = float(np.percentile(bottom[seen], p.contact_percentile)) - p.contact_smear_px * p.scale
+                    vi = max(vi, float(y0_blob))
+                    pos = g.floor_point_sub(uc, vi)
+                    if pos is None:
+                        continue      # its foot is above the horizon: no floor contact to place it by
+                    s_geo = self._contact_range_sigma(uc, vi, pos)
+                    far_pos = pos
             if pos is None and d2_floor is not None:
                 # monocular: where the blob meets the floor. The flow smooths the object's step
                 # into the floor below it; the edge of a blurred step is at half its height,
@@ -853,7 +880,7 @@ class MovingObjectDetector:
                     pos = g.floor_point(ui, vi)
             if pos is None:
                 continue
-            if not known_pos and not self._person_sized(stats[k], uc, pos):
+            if not known_pos and not self._person_sized(stats[k], uc, far_pos if far_pos is not None else pos):
                 continue
             x, y = float(pos[0]), float(pos[1])
             cx_, cy_ = g.mount_m[0], g.mount_m[1]
@@ -865,7 +892,9 @@ class MovingObjectDetector:
             x, y = x + ex * p.object_depth_offset_m, y + ey * p.object_depth_offset_m
             r += p.object_depth_offset_m
             width_px = int(stats[k, cv2.CC_STAT_WIDTH])
-            s_r = p.range_sigma_rel * r + p.range_sigma_m
+            # the model's share, and the contact's pixel uncertainty through the floor's geometry
+            # (a row at 6 m spans ~0.7 m of floor at the work scale, at 2 m ~0.07 m)
+            s_r = math.hypot(p.range_sigma_rel * r + p.range_sigma_m, s_geo)
             s_b = max(width_px / (math.sqrt(12.0) * g.fx), 0.01) * r
             J = np.array([[ex, -ey], [ey, ex]])
             cov = J @ np.diag([s_r * s_r, s_b * s_b]) @ J.T
@@ -909,6 +938,36 @@ class MovingObjectDetector:
                               centroid_px=(cu * inv, cv_ * inv), position_m=(float(pos[0]), float(pos[1])),
                               position_cov_m2=cov, mean_d2=float(md2)))
         return blobs
+
+    def _contact_range_sigma(self, u: float, v: float, pos) -> float:
+        """Range sigma of a floor contact at row v from its pixel uncertainty (the work image's
+        quantisation and contact_sigma_px), through the ground plane: |dr/dv| sigma_v."""
+        p, g = self.p, self.geom
+        s_v = math.hypot(1.0 / math.sqrt(12.0), p.contact_sigma_px * p.scale)
+        m = g.mount_m
+        r = math.hypot(pos[0] - m[0], pos[1] - m[1])
+        nearer = g.floor_point_sub(u, min(v + s_v, g.height - 1))
+        farther = g.floor_point_sub(u, max(v - s_v, 0.0))
+        r_near = r if nearer is None else math.hypot(nearer[0] - m[0], nearer[1] - m[1])
+        if farther is None:
+            return max(p.max_range_m - r, r - r_near)      # up to the horizon: no range to speak of
+        r_far = math.hypot(farther[0] - m[0], farther[1] - m[1])
+        return 0.5 * (r_far - r_near)
+
+    def _below_view(self, u: float, v_bottom: float):
+        """A blob cut by the bottom of the view: its floor contact is below row v_bottom, so its
+        seen surface is between near_min_range_m and the floor range of that row from the
+        camera. Returns (position at the middle, its uniform sigma, position at the far end)."""
+        p, g = self.p, self.geom
+        far = g.floor_point_sub(u, v_bottom)
+        if far is None:
+            return None
+        m = g.mount_m
+        dx, dy = far[0] - m[0], far[1] - m[1]
+        r_far = math.hypot(dx, dy)
+        r_near = min(p.near_min_range_m, r_far)
+        k = 0.5 * (r_near + r_far) / max(r_far, 1e-6)
+        return (float(m[0] + k * dx), float(m[1] + k * dy)), (r_far - r_near) / math.sqrt(12.0), far
 
     def _person_sized(self, st, uc: float, pos) -> bool:
         """A soft size prior for a blob placed on the floor at pos (monocular): what stands there

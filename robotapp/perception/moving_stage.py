@@ -10,6 +10,10 @@ Per new frame (GuideRobot.decide calls `process`):
   the frames' capture times), never from the world;
 - a gap in the frames (a dropped camera, a pause) longer than `max_gap_s` resets the
   detector: flow and tracks across a gap are not trusted;
+- a confirmed track that stops being reported (it walked out of the view, or its feet and
+  then its body left the image as it came near) is predicted at constant velocity with a
+  growing covariance for at most `predict_unseen_s` (`unseen`): guidance gives way to where
+  the person may be, not only to what the camera sees now;
 - the depth: the right image of a stereo pair when the camera has one (SGBM), else the
   monocular ground plane with the ground-contact bound (see moving.py).
 """
@@ -23,7 +27,20 @@ import numpy as np
 from robotapp.perception.moving import Egomotion, MovingObjectDetector, MovingParams, MovingResult
 from robotapp.perception.tracking import Track
 
-__all__ = ["MovingStage", "carry_tracks"]
+__all__ = ["MovingStage", "carry_tracks", "predict_unseen"]
+
+
+def predict_unseen(track: Track, dt_s: float, dx_m: float, dy_m: float, dyaw_rad: float,
+                   accel_sigma_mps2: float) -> Track:
+    """A track last seen dt_s ago, carried at constant velocity into the robot frame now (the
+    robot's motion since removed), its position covariance grown by its velocity's uncertainty
+    and a white acceleration over that time: where the person may be while out of view."""
+    out = carry_tracks([track], dt_s, dx_m, dy_m, dyaw_rad)[0]
+    c, s = math.cos(dyaw_rad), math.sin(dyaw_rad)
+    Rt = np.array([[c, s], [-s, c]])
+    grow = track.position_cov_m2 + track.velocity_cov_m2 * dt_s * dt_s + np.eye(2) * (accel_sigma_mps2 * dt_s * dt_s / 2) ** 2
+    return dataclasses.replace(out, position_cov_m2=Rt @ grow @ Rt.T, velocity_cov_m2=Rt @ track.velocity_cov_m2 @ Rt.T
+                               + np.eye(2) * (accel_sigma_mps2 * dt_s) ** 2, predicted_s=max(dt_s, 1e-3), blob_index=-1)
 
 
 def carry_tracks(tracks: list[Track], dt_s: float, dx_m: float, dy_m: float, dyaw_rad: float) -> list[Track]:
@@ -41,7 +58,8 @@ def carry_tracks(tracks: list[Track], dt_s: float, dx_m: float, dy_m: float, dya
 
 
 class MovingStage:
-    """One per robot. `process(frame, ego)` -> the confirmed tracks at that frame."""
+    """One per robot. `process(frame, ego)` -> the confirmed tracks seen at that frame (what is
+    reported and scored); `tracks` adds the unseen ones predicted for guidance (predicted_s > 0)."""
 
     def __init__(self, camera_info, camera_settings, params: MovingParams | None = None):
         self.p = params or MovingParams()
@@ -50,9 +68,15 @@ class MovingStage:
         self._last_run: tuple[int, np.ndarray] | None = None     # (t_ns, gray) of the last detector run
         self._last_t_ns: int | None = None
         self._since_run = 0
+        self._last_report_ns: dict[int, int] = {}
         self._confirmed: list[Track] = []                         # at the last run's time
         self.result: MovingResult | None = None                   # the last run's result
-        self.tracks: list[Track] = []                             # confirmed, at the last frame's time
+        self.seen: list[Track] = []                               # reported: confirmed, at the last frame's time
+        self.tracks: list[Track] = []                             # for guidance: seen + unseen (predicted_s > 0)
+        # confirmed tracks no longer reported (they left the view, or the detector lost them):
+        # id -> (the track when last reported, its time); predicted for guidance for a bounded time
+        self._lost: dict[int, tuple[Track, int]] = {}
+        self.unseen: list[Track] = []                             # those, predicted to the last frame's time
         self.ran = False                                          # whether the last process() ran the detector
         self.runs = 0
 
@@ -61,7 +85,33 @@ class MovingStage:
         self._last_run = None
         self._last_t_ns = None
         self._confirmed = []
+        self.seen = []
         self.tracks = []
+        self._lost = {}
+        self.unseen = []
+
+    def _predict_lost(self, t_ns: int, ego, before: list[Track]) -> None:
+        """Remember the tracks reported before this frame that are not reported now, and
+        predict every remembered one to t_ns (at most predict_unseen_s after its last report)."""
+        p = self.p
+        now_ids = {tr.id for tr in self.seen}
+        for tr in before:
+            if tr.id not in now_ids:
+                self._lost[tr.id] = (tr, self._last_report_ns.get(tr.id, t_ns))
+        for tr in self.seen:
+            self._lost.pop(tr.id, None)
+            self._last_report_ns[tr.id] = t_ns
+        self._last_report_ns = {i: t for i, t in self._last_report_ns.items() if i in now_ids}
+        out = []
+        for tid, (tr, t0) in list(self._lost.items()):
+            dt = (t_ns - t0) / 1e9
+            if dt > p.predict_unseen_s:
+                del self._lost[tid]
+                continue
+            dx, dy, dyaw = ego.motion_between(t0, t_ns)
+            out.append(predict_unseen(tr, dt, dx, dy, dyaw, p.unseen_accel_sigma_mps2))
+        self.unseen = out
+        self.tracks = self.seen + out
 
     def process(self, frame, ego) -> list[Track]:
         """frame: hal Frame; ego: perception's Egomotion (motion_between(t0_ns, t1_ns))."""
@@ -77,15 +127,17 @@ class MovingStage:
             self._last_run = (t, frame.gray)
             self._since_run = 0
             self.detector.reset()
-            self.tracks = []
-            return self.tracks
+            self.seen, self.tracks = [], []
+            return self.seen
         self._since_run += 1
         t0, gray0 = self._last_run
         dx, dy, dyaw = ego.motion_between(t0, t)
         dt = max((t - t0) / 1e9, 1e-6)
+        before = self.seen
         if self._since_run < p.run_every:
-            self.tracks = carry_tracks(self._confirmed, dt, dx, dy, dyaw)
-            return self.tracks
+            self.seen = carry_tracks(self._confirmed, dt, dx, dy, dyaw)
+            self._predict_lost(t, ego, before)
+            return self.seen
         v = math.copysign(math.hypot(dx, dy), dx) / dt
         right = frame.right_gray if self.stereo else None
         self.result = self.detector.update(gray0, frame.gray, Egomotion(v, dyaw / dt, dt), right_gray=right)
@@ -97,5 +149,6 @@ class MovingStage:
         self._confirmed = [tr for tr in self.result.confirmed
                            if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
                            and tr.range_m <= p.report_max_range_m]
-        self.tracks = list(self._confirmed)
-        return self.tracks
+        self.seen = list(self._confirmed)
+        self._predict_lost(t, ego, before)
+        return self.seen

@@ -55,6 +55,9 @@ class Track:
     age_frames    frames since the track started
     blob_index    index into MovingResult.blobs of this frame's detection, -1 when coasting
     bbox_px       image box (x0, y0, x1, y1), px of the input image, of its latest blob
+    predicted_s   0 for a track of the detector; > 0 for one that left the view (or stopped being
+                  seen) that long ago, predicted at constant velocity with a growing covariance,
+                  for guidance only (MovingStage.unseen)
     """
     id: int
     confirmed: bool
@@ -67,6 +70,7 @@ class Track:
     age_frames: int
     blob_index: int = -1
     bbox_px: tuple[int, int, int, int] | None = None   # image box of its last blob (x0, y0, x1, y1)
+    predicted_s: float = 0.0      # > 0: not seen for this long, carried at constant velocity (moving_stage)
 
     @property
     def range_m(self) -> float:

@@ -98,3 +98,19 @@ def test_a_long_pause_resets_the_policy():
     _run(pol, lambda k: [_track(1.5, 0.0, 0.0, -1.0)], n=30)
     d = pol.apply(30 * TICK_NS + 5_000_000_000, [], 1.0, 0.0)
     assert not d.yielding and d.v_mps == 1.0
+
+
+def test_a_person_predicted_out_of_view_counts_with_its_uncertainty():
+    """A track the camera no longer sees (predicted_s > 0) 3 m ahead and 1 m left, walking
+    right at 1 m/s: seen exactly, it passes 1.4 m from the robot (no conflict); predicted for a
+    second with a 0.7 m sigma, that miss is within the collision distance plus the margin."""
+    import dataclasses
+    seen = _track(3.0, 1.0, 0.0, -1.0)
+    ds = _run(YieldPolicy(), lambda k: [seen], n=10)
+    assert not any(d.yielding for d in ds)
+    unseen = dataclasses.replace(seen, position_cov_m2=np.eye(2) * 0.49, predicted_s=1.0)
+    ds = _run(YieldPolicy(), lambda k: [unseen], n=40)
+    assert all(d.yielding for d in ds[1:]) and ds[-1].reason == "waiting for a person"
+    # a certain prediction (small sigma) adds no margin worth a yield
+    sure = dataclasses.replace(unseen, position_cov_m2=np.eye(2) * 1e-4)
+    assert not any(d.yielding for d in _run(YieldPolicy(), lambda k: [sure], n=10))

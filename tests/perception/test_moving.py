@@ -291,3 +291,103 @@ def test_slow_approach_of_a_static_box_is_not_a_moving_object():
     world = World(cylinders=[Cylinder(1.8, -0.5, radius_m=0.35, height_m=0.9, seed=4)], backdrop_radius_m=12.0)
     for _k, _pose, res, _sid in drive(world, 14, v_mps=0.25):
         assert not res.confirmed
+
+
+# ------------------------------------------------------------------ near and far people (monocular)
+
+class _PoseEgo:
+    """Perception's egomotion stand-in from a list of poses, one per frame (DT apart)."""
+
+    def __init__(self, poses):
+        self.poses = poses
+
+    def motion_between(self, t0_ns, t1_ns):
+        a = self.poses[int(round(t0_ns / 1e9 / DT))]
+        b = self.poses[int(round(t1_ns / 1e9 / DT))]
+        c, s = math.cos(a[2]), math.sin(a[2])
+        dx, dy = b[0] - a[0], b[1] - a[1]
+        return (c * dx + s * dy, -s * dx + c * dy, b[2] - a[2])
+
+
+def _stage_blobs(person, v_mps, n=16, seed=0):
+    """The robot's stage (default params: half scale, runs every other frame) on a drive past
+    `person`; yields (true centre in the robot frame, the blob nearest it) per detector run."""
+    from hal.interfaces import Frame
+    from robotapp.perception.moving_stage import MovingStage
+    rng = np.random.default_rng(seed)
+    world = World(cylinders=[person], backdrop_radius_m=14.0)
+    stage = MovingStage(CAM.info(), CAM.settings(), MovingParams())
+    poses = [(v_mps * k * DT, 0.0, 0.0) for k in range(n + 1)]
+    ego = _PoseEgo(poses)
+    for k in range(n + 1):
+        img = render(world, CAM, k * DT, poses[k], rng=rng)[0]
+        stage.process(Frame(int(round(k * DT * 1e9)), k, img), ego)
+        truth = robot_frame(poses[k], person.xy_at(k * DT))
+        if stage.ran and stage.result.blobs:
+            yield truth, min(stage.result.blobs, key=lambda b: math.dist(b.position_m, truth))
+
+
+def test_a_person_whose_feet_are_below_the_view_is_placed_inside_the_bound():
+    """A person at arm's length (centre 0.6-0.8 m: the feet are below the image's bottom, which
+    sees the floor from ~0.76 m on) is placed between the robot and the floor range of the
+    view's lowest row, not at that row as if its feet stood there (measured: within 0.15 m;
+    the old placement was 0.2-0.45 m too far)."""
+    person = Cylinder(0.75, 0.35, radius_m=0.22, vy_mps=-0.8, seed=7)
+    errs = [math.dist(b.position_m, truth) for truth, b in _stage_blobs(person, 0.0)]
+    assert len(errs) >= 4
+    assert np.median(errs) < 0.15, errs
+
+
+def test_a_far_contact_has_the_range_sigma_of_its_pixel_through_the_floor():
+    """A floor contact a pixel off at 6 m is ~0.7 m of range at the work scale (at 2 m ~0.07 m):
+    the blob's range sigma grows with the ground plane's geometry (~r^2), not 8 % of r."""
+    det = MovingObjectDetector(CAM.info(), CAM.settings(), MovingParams())
+    g = det.geom
+    u = g.cx
+    sig = {}
+    for r_want in (2.0, 6.0):
+        # the row whose floor point is r_want from the camera
+        col = g.rho_floor[:, int(round(u))]
+        rows = np.flatnonzero(col > 0)
+        ranges = [math.hypot(*(np.array(g.floor_point(u, v)) - g.mount_m[:2])) for v in rows]
+        v = float(rows[int(np.argmin(np.abs(np.array(ranges) - r_want)))])
+        pos = g.floor_point_sub(u, v)
+        sig[r_want] = det._contact_range_sigma(u, v, pos)
+    fy = g.fy
+    h = CAM.mount_height_m
+    # |dr/dv| ~ r^2 / (h f) per px, for the combined pixel sigma
+    s_v = math.hypot(1 / math.sqrt(12), MovingParams().contact_sigma_px * MovingParams().scale)
+    assert sig[6.0] == pytest.approx(36.0 / (h * fy) * s_v, rel=0.35)
+    assert sig[6.0] / sig[2.0] > 6.0
+
+
+def test_a_person_who_walks_out_of_the_view_is_predicted_for_guidance():
+    """A person crossing 2 m ahead to the right leaves the camera's view at its side while the
+    robot creeps on; the stage stops reporting it (nothing is seen) but keeps it, predicted at
+    constant velocity, in `tracks` for guidance, near where it truly is."""
+    from hal.interfaces import Frame
+    from robotapp.perception.moving_stage import MovingStage
+    person = Cylinder(2.2, 0.4, radius_m=0.22, vy_mps=-1.2, seed=7)
+    world = World(cylinders=[person], backdrop_radius_m=14.0)
+    stage = MovingStage(CAM.info(), CAM.settings(), MovingParams())
+    rng = np.random.default_rng(0)
+    v = 0.3
+    poses = [(v * k * DT, 0.0, 0.0) for k in range(61)]
+    ego = _PoseEgo(poses)
+    half_fov = math.radians(CAM.hfov_deg / 2)
+    seen_once = False
+    for k in range(61):
+        img = render(world, CAM, k * DT, poses[k], rng=rng)[0]
+        seen = stage.process(Frame(int(round(k * DT * 1e9)), k, img), ego)
+        seen_once |= bool(seen)
+    truth = robot_frame(poses[60], person.xy_at(60 * DT))
+    assert abs(math.atan2(truth[1], truth[0] - CAM.mount_x_m)) > half_fov + 0.1     # out of view now
+    assert seen_once and not any(math.dist(t.position_m, truth) < 0.8 for t in stage.seen)
+    predicted = [t for t in stage.tracks if t.predicted_s > 0]
+    assert predicted
+    best = min(predicted, key=lambda t: math.dist(t.position_m, truth))
+    assert math.dist(best.position_m, truth) < 0.8                       # the scoring gate (measured 0.62)
+    # its covariance grows while unseen: the same track predicted a second later is less sure
+    from robotapp.perception.moving_stage import predict_unseen
+    later = predict_unseen(best, 1.0, 0.3, 0.0, 0.0, MovingParams().unseen_accel_sigma_mps2)
+    assert np.linalg.eigvalsh(later.position_cov_m2 - best.position_cov_m2).min() > 0
