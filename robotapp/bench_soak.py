@@ -5,24 +5,64 @@ runs) on the sim board's virtual clock. Every `--sample-s` simulated seconds it 
 process's resident memory and the tick durations of the window since the last sample. It
 reports the memory growth after the warm-up and the ratio of the last window's median tick
 to the first window's after warm-up (1.0: no growth), both measured in this one process.
-The sim's own scorecard lists (trajectory, depth samples) are part of the process too, so the
-resident figure is an upper bound on what the robot itself keeps.
+
+What is measured is the robot plus the sim's scorecard (whose accumulators are bounded, see
+robotapp/simrun.py). The simulator's own per-tick records, which only draw trajectory.png
+and serve the tests (the world's trajectory logs and haptic levels, the drive's and the haptic
+motor's output histories), keep their last SIM_RECORDS_KEPT entries here, so they are full before
+the warm-up ends instead of growing for the whole run; `--full-sim-records` keeps them as
+the simulator has them, to see what they cost.
+
+A latched stop (a bump, say) waits for the user's "go"; the scenario's user says it once, at
+the start. With `--rego-s S` the simulated user says "go" again whenever the robot has been out
+of guiding for S seconds, so that the soak keeps guiding (default 0: never, the scenario's
+user only). Each of these and each collision is in the verdict.
 """
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
+import time
 
 import numpy as np
 
+from hal.mock.devices import History
 from robotapp.simrun import SimOptions, SimRun
+
+RSS_GROWTH_LIMIT_MB = 5.0       # issue 10: after warm-up
+SIM_RECORDS_KEPT = 2_000        # entries: under a minute of the fastest record (the 30 Hz drive commands)
+# per-tick records only; world.spoken is left whole: the sim's listener reads it by absolute index
+WORLD_RECORDS = ("log_robot", "log_user", "log_people", "haptic_levels")
+DEVICE_RECORDS = (("drive", "commands"), ("haptic", "levels"))
 
 
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         pages = int(f.read().split()[1])
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def bound_sim_records(run: SimRun, keep: int = SIM_RECORDS_KEPT) -> list[str]:
+    """Keep only the last `keep` entries of each of the simulator's per-tick records; returns
+    the names it bounded (a record missing from this sim build is skipped)."""
+    done = []
+    for name in WORLD_RECORDS:
+        rec = getattr(run.world, name, None)
+        if rec is not None:
+            setattr(run.world, name, collections.deque(rec, maxlen=keep))
+            done.append(f"world.{name}")
+    for role, name in DEVICE_RECORDS:
+        dev = getattr(run.hal, role, None)
+        rec = getattr(dev, name, None)
+        if isinstance(rec, History):
+            bounded = History(maxlen=keep)
+            for t_ns, value in rec:
+                bounded.append(t_ns, value)
+            setattr(dev, name, bounded)
+            done.append(f"{role}.{name}")
+    return done
 
 
 def main(argv: list[str]) -> int:
@@ -32,13 +72,20 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--sample-s", type=float, default=60.0)
     ap.add_argument("--scenario", default="soak-hall")
     ap.add_argument("--board", default="boards/sim.toml")
+    ap.add_argument("--full-sim-records", action="store_true",
+                    help="leave the simulator's trajectory logs and output histories unbounded by the bench")
+    ap.add_argument("--rego-s", type=float, default=0.0,
+                    help="the user says go after the robot has been out of guiding this long (0: never)")
     ap.add_argument("--json", default=None, help="write the samples and the verdict here")
     args = ap.parse_args(argv)
 
     run = SimRun(SimOptions(board=args.board, scenario=args.scenario, duration_s=args.minutes * 60,
                             out_dir="/tmp/robotapp-soak", progress=False))
+    bounded = [] if args.full_sim_records else bound_sim_records(run)
     samples: list[dict] = []
-    state = {"next_s": args.sample_s, "ticks": 0}
+    # process CPU time per tick besides the loop's wall-clock tick time: on a shared machine
+    # the wall figure moves with the other processes' load, the CPU figure much less
+    state = {"next_s": args.sample_s, "ticks": 0, "cpu_s": time.process_time()}
 
     def sample(robot) -> None:
         t_s = run.world.t_s
@@ -46,27 +93,61 @@ def main(argv: list[str]) -> int:
             return
         state["next_s"] += args.sample_s
         loop = run.app.loop
-        window = loop.tick_ms.last(loop.ticks - state["ticks"])
-        state["ticks"] = loop.ticks
+        n_ticks = loop.ticks - state["ticks"]
+        window = loop.tick_ms.last(n_ticks)
+        cpu_s = time.process_time()
+        cpu_ms = (cpu_s - state["cpu_s"]) * 1e3 / n_ticks if n_ticks else None
+        state["ticks"], state["cpu_s"] = loop.ticks, cpu_s
         samples.append({"t_min": round(t_s / 60, 2), "rss_mb": round(rss_mb(), 2),
                         "tick_ms_p50": round(float(np.median(window)), 3) if len(window) else None,
                         "tick_ms_p99": round(float(np.percentile(window, 99)), 3) if len(window) else None,
-                        "events": len(robot.events), "overruns": loop.overruns})
+                        "cpu_ms_per_tick": round(cpu_ms, 3) if cpu_ms is not None else None,
+                        "events": len(robot.events), "overruns": loop.overruns,
+                        "collisions": len(run.world.collisions)})
         s = samples[-1]
         print(f"{s['t_min']:7.1f} min  rss {s['rss_mb']:8.2f} MB  tick p50 {s['tick_ms_p50']:6.2f} ms  "
-              f"p99 {s['tick_ms_p99']:6.2f} ms  overruns {s['overruns']}", flush=True)
+              f"p99 {s['tick_ms_p99']:6.2f} ms  cpu/tick {s['cpu_ms_per_tick']:6.2f} ms  overruns {s['overruns']}  collisions {s['collisions']}", flush=True)
+
+    regos: list[float] = []
+    guided = {"since_s": 0.0}
+
+    def rego(robot) -> None:
+        t_s = run.world.t_s
+        if robot.mode.value == "guiding":
+            guided["since_s"] = t_s
+        elif args.rego_s > 0 and t_s - guided["since_s"] >= args.rego_s:
+            run.world.add_speech(t_s, "go")
+            regos.append(round(t_s, 2))
+            guided["since_s"] = t_s           # once per rego_s while it stays stopped
 
     run.app.after_tick.append(sample)
+    run.app.after_tick.append(rego)
     report = run.run()
-    after = [s for s in samples if s["t_min"] >= args.warmup_min]
+    after = [s for s in samples if s["t_min"] >= args.warmup_min and s["tick_ms_p50"] is not None]
     if len(after) < 2:
         print("too short for a verdict: run longer than the warm-up plus two samples")
         return 1
     growth_mb = after[-1]["rss_mb"] - after[0]["rss_mb"]
     tick_ratio = after[-1]["tick_ms_p50"] / after[0]["tick_ms_p50"]
-    verdict = {"minutes": args.minutes, "warmup_min": args.warmup_min, "rss_growth_after_warmup_mb": round(growth_mb, 2),
-               "tick_p50_last_over_first": round(tick_ratio, 3), "collisions": report["outcome"]["collisions"],
-               "distance_m": report["outcome"]["distance_m"]}
+    # the same ratio over the median of the first and last thirds of the windows: less noisy
+    third = max(1, len(after) // 3)
+    thirds_ratio = (float(np.median([s["tick_ms_p50"] for s in after[-third:]]))
+                    / float(np.median([s["tick_ms_p50"] for s in after[:third]])))
+    cpu_ratio = after[-1]["cpu_ms_per_tick"] / after[0]["cpu_ms_per_tick"]
+    verdict = {"minutes": args.minutes, "warmup_min": args.warmup_min, "scenario": report["scenario"],
+               "sim_records_bounded": bool(bounded),
+               "rss_growth_after_warmup_mb": round(growth_mb, 2),
+               "rss_max_after_warmup_mb": round(max(s["rss_mb"] for s in after) - after[0]["rss_mb"], 2),
+               "rss_ok": growth_mb < RSS_GROWTH_LIMIT_MB,
+               "tick_p50_last_over_first": round(tick_ratio, 3),
+               "tick_p50_last_third_over_first_third": round(thirds_ratio, 3),
+               "cpu_per_tick_last_over_first": round(cpu_ratio, 3),
+               "tick_ms_p50": report["loop"]["tick_ms_median"], "tick_ms_p99": report["loop"]["tick_ms_p99"],
+               "overruns": report["loop"]["overruns"],
+               "collisions": report["outcome"]["collisions"],
+               "collision_list": report["outcome"]["collision_list"],
+               "user_said_go_again_s": regos[:50], "user_said_go_again": len(regos),
+               "distance_m": report["outcome"]["distance_m"], "wall_time_s": report["wall_time_s"]}
     print(json.dumps(verdict))
     if args.json:
         with open(args.json, "w") as f:

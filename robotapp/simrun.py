@@ -41,7 +41,6 @@ FAULT_CAUSES = {
     "tts-fail": ("speech_out-",),
 }
 DEPTH_RANGE_M = (0.5, 4.0)
-MAX_DEPTH_SAMPLES = 2_000_000
 PERSON_MIN_PIXELS = 60          # a person smaller than this in the image is not expected to be detected
 
 
@@ -58,15 +57,129 @@ class SimOptions:
     progress: bool = True
 
 
+# ---------------------------------------------------------------- bounded accumulators
+# A sim may run for hours (the soak): per-tick scores are folded into fixed-size state, so
+# the scorecard's memory does not grow with the run.
+DEPTH_EXACT_SAMPLES = 100_000   # depth errors kept exactly; beyond, a uniform reservoir of this size
+
+
+class SampleMedian:
+    """The median of a stream of floats: exact while at most `capacity` have come, then the
+    median of a uniform random sample of that size (Vitter's algorithm R, seeded: the same
+    stream gives the same answer). `n` counts every value."""
+
+    def __init__(self, capacity: int = DEPTH_EXACT_SAMPLES, seed: int = 0):
+        self._buf = np.empty(capacity, np.float64)
+        self._rng = np.random.default_rng(seed)
+        self.n = 0
+        self.batches = 0
+
+    def add(self, values) -> None:
+        v = np.asarray(values, np.float64).ravel()
+        self.batches += 1
+        cap = len(self._buf)
+        fill = min(len(v), max(0, cap - self.n))
+        self._buf[self.n:self.n + fill] = v[:fill]
+        rest = v[fill:]
+        if len(rest):
+            # item i of the stream (0-based) replaces slot r ~ U[0, i] when r < cap
+            idx = np.arange(self.n + fill, self.n + len(v))
+            r = (self._rng.random(len(rest)) * (idx + 1)).astype(np.int64)
+            keep = r < cap
+            # a slot drawn twice in one batch ends with the later value, as in the sequential algorithm
+            slots, vals = r[keep][::-1], rest[keep][::-1]
+            uniq, last = np.unique(slots, return_index=True)
+            self._buf[uniq] = vals[last]
+        self.n += len(v)
+
+    def median(self) -> float | None:
+        k = min(self.n, len(self._buf))
+        return float(np.median(self._buf[:k])) if k else None
+
+
+class CountMedian:
+    """The exact median of a stream of small non-negative integers (counts), kept as a histogram."""
+
+    def __init__(self):
+        self._hist: dict[int, int] = {}
+        self.n = 0
+
+    def add(self, value: int) -> None:
+        self._hist[int(value)] = self._hist.get(int(value), 0) + 1
+        self.n += 1
+
+    def median(self) -> float | None:
+        if not self.n:
+            return None
+        lo_rank, hi_rank = (self.n - 1) // 2, self.n // 2    # the two middle ranks (equal when n is odd)
+        lo = hi = None
+        seen = 0
+        for value in sorted(self._hist):
+            seen += self._hist[value]
+            if lo is None and seen > lo_rank:
+                lo = value
+            if seen > hi_rank:
+                hi = value
+                break
+        return (lo + hi) / 2
+
+
+class RunningMean:
+    """Mean of a stream of floats with a compensated (Neumaier) sum: no drift over long runs."""
+
+    def __init__(self):
+        self.n = 0
+        self._sum = 0.0
+        self._carry = 0.0
+
+    def add(self, value: float) -> None:
+        t = self._sum + value
+        if abs(self._sum) >= abs(value):
+            self._carry += (self._sum - t) + value
+        else:
+            self._carry += (value - t) + self._sum
+        self._sum = t
+        self.n += 1
+
+    def mean(self) -> float | None:
+        return (self._sum + self._carry) / self.n if self.n else None
+
+
+class AppendCounter:
+    """Counts the entries ever appended to a bounded deque that another module owns (the
+    robot's and the world's events), by looking at its tail after each tick, so the report can
+    say how many its cap dropped. Entries must be distinct objects (the events are new dicts)."""
+
+    def __init__(self, items):
+        self.items = items
+        self.total = len(items)
+        self._last = items[-1] if items else None
+
+    def update(self) -> None:
+        items = self.items
+        if not items or items[-1] is self._last:
+            return
+        new = 0
+        for item in reversed(items):
+            if item is self._last:
+                break
+            new += 1
+        self.total += new
+        self._last = items[-1]
+
+    @property
+    def dropped(self) -> int:
+        return self.total - len(self.items)
+
+
 @dataclass
 class _Scores:
-    depth_rel: list = field(default_factory=list)
-    depth_n: int = 0
-    flow_points: list = field(default_factory=list)
+    depth_rel: SampleMedian = field(default_factory=SampleMedian)
+    flow_points: CountMedian = field(default_factory=CountMedian)
     flow_backend: Any = None
     moving: "MovingScore" = field(default_factory=lambda: MovingScore())
     person_clearance_m: float = math.inf
-    gs_err: list = field(default_factory=list)
+    gs_err: RunningMean = field(default_factory=RunningMean)
 
 
 def _finite(v):
@@ -252,6 +365,7 @@ class SimRun:
         self._last_gs_t_ns: int | None = None
         self._next_progress = 0.0
         self.loop_report = None
+        self._event_counts = {"robot": AppendCounter(self.app.robot.events), "sim": AppendCounter(self.world.events)}
 
     # ------------------------------------------------------------------ per tick
     def _after_tick(self, robot) -> None:
@@ -262,6 +376,8 @@ class SimRun:
             self._score_percept(p)
         self._score_ground_speed(robot)
         self._person_clearance()
+        for counter in self._event_counts.values():
+            counter.update()
         if self.opts.video:
             self._video_frame(robot)
         if self.opts.progress:
@@ -274,10 +390,10 @@ class SimRun:
         s.flow_backend = getattr(p, "flow_backend", s.flow_backend)
         xs = getattr(p, "x", None)
         if xs is not None:
-            s.flow_points.append(len(xs))
+            s.flow_points.add(len(xs))
         truth = w.truth("camera", p.frame_seq) if p.frame_seq is not None else None
         pts = getattr(p, "depth_points", None)
-        if pts is not None and truth is not None and len(pts) and s.depth_n < MAX_DEPTH_SAMPLES:
+        if pts is not None and truth is not None and len(pts):
             pts = np.asarray(pts, np.float64).reshape(-1, 3)
             H, W = truth.depth_m.shape
             xi = np.clip(np.round(pts[:, 0]).astype(int), 0, W - 1)
@@ -285,9 +401,7 @@ class SimRun:
             zt = truth.depth_m[yi, xi].astype(np.float64)
             static = truth.object_id[yi, xi] < PERSON_ID0
             ok = static & (zt >= DEPTH_RANGE_M[0]) & (zt <= DEPTH_RANGE_M[1]) & np.isfinite(pts[:, 2])
-            rel = np.abs(pts[ok, 2] - zt[ok]) / zt[ok]
-            s.depth_rel.append(rel)
-            s.depth_n += len(rel)
+            s.depth_rel.add(np.abs(pts[ok, 2] - zt[ok]) / zt[ok])
         tracks = getattr(p, "tracks", None)
         if tracks is not None and truth is not None:
             s.moving.add_frame(tracks, self._people_truth(truth))
@@ -303,7 +417,7 @@ class SimRun:
         row = self.world.state_at(gs.t_ns - int(gs.latency_s * 1e9))
         v_true = float(row[8])
         if abs(v_true) > 0.05:
-            self.scores.gs_err.append(abs(gs.speed_mps - v_true) / abs(v_true))
+            self.scores.gs_err.add(abs(gs.speed_mps - v_true) / abs(v_true))
 
     def _progress(self, robot) -> None:
         wall = time.perf_counter() - self._wall0
@@ -378,12 +492,13 @@ class SimRun:
 
     def report(self) -> dict:
         w, s, robot = self.world, self.scores, self.app.robot
+        for counter in self._event_counts.values():
+            counter.update()         # what came after the last tick (the stop's own events)
         lr = self.loop_report
         sim_time = w.t_s
         offset = (robot.start_ns - w.t0_ns) / 1e9
         robot_events = [dict(e, t_s=round(e["t_s"] + offset, 4)) for e in robot.events]
         events = sorted(robot_events + list(w.events), key=lambda e: e["t_s"])
-        depth = np.concatenate(s.depth_rel) if s.depth_rel else np.zeros(0)
         st = w.stats
         return {
             "scenario": w.sc.name, "seed": w.seed, "board": self.config.path,
@@ -406,14 +521,14 @@ class SimRun:
             },
             "perception": {
                 "flow_backend": s.flow_backend,
-                "flow_points_median": float(np.median(s.flow_points)) if s.flow_points else None,
-                "depth_rel_error_median": float(np.median(depth)) if len(depth) else None,
-                "depth_samples": int(len(depth)) if s.depth_rel else None,
+                "flow_points_median": s.flow_points.median(),
+                "depth_rel_error_median": s.depth_rel.median(),
+                "depth_samples": s.depth_rel.n if s.depth_rel.batches else None,
             },
             "moving": self._moving(),
             "ground_speed": {
-                "mean_abs_rel_error": float(np.mean(s.gs_err)) if s.gs_err else None,
-                "samples": len(s.gs_err) if s.gs_err else None,
+                "mean_abs_rel_error": s.gs_err.mean(),
+                "samples": s.gs_err.n or None,
             },
             "user": {
                 "speed_mps_mean": round(st["user_distance_m"] / st["time_s"], 4) if st["time_s"] else None,
@@ -421,7 +536,11 @@ class SimRun:
                 "grip_released_s": round(st["released_s"], 3),
             },
             "faults": self._faults(events),
+            "speech": speech_report(getattr(self.hal.speech_in, "phrase_log", lambda: None)(), events,
+                                    getattr(self.hal.drive, "commands", ()), w.t0_ns),
             "events": events,
+            # entries the robot's and the world's bounded event queues dropped (oldest first)
+            "events_dropped": {k: c.dropped for k, c in self._event_counts.items()},
         }
 
     def _moving(self) -> dict:
@@ -579,3 +698,56 @@ def draw_trajectory(world, path: Path, px_per_m: float | None = None) -> None:
         cv2.line(img, (lx, y), (lx + 24, y), colour, 3)
         cv2.putText(img, text, (lx + 32, y + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), img)
+
+
+# ---------------------------------------------------------------- speech (issues 4 and 8)
+def speech_report(log: dict | None, events: list[dict], drive_commands, t0_ns: int) -> dict | None:
+    """What the simulated user said against what the robot made of it (hal/sim/speech.py's
+    phrase_log and the report's events; sim seconds). Per phrase: what the recogniser heard,
+    the robot's command, and end_to_command_ms, from the true end of speech to the tick that
+    handled the command. A phrase is recognised when one of its results became the phrase's
+    own command. For "stop": zero_speed_s, the first zero drive command at or after the
+    result was ready, and ticks_late, the ticks between the two (0: the first tick)."""
+    from robotapp.interaction.commands import parse_command
+    if log is None:
+        return None
+    heard = [e for e in events if e.get("kind") == "heard" and e.get("source") != "sim"]
+    drive = [((t - t0_ns) / 1e9, cmd == (0.0, 0.0), cmd) for t, cmd in drive_commands]
+    rows, latencies = [], []
+    for p in log["phrases"]:
+        want = parse_command(p["text"], 1.0, 0.0)
+        want = want.name if want else None
+        row = {"text": p["text"], "repeat": p["repeat"], "start_s": p["start_s"], "end_s": p["end_s"],
+               "first_start_s": p["first_start_s"],
+               "expected": want, "heard": [h["text"] for h in p["heard"]], "command": None,
+               "confidence": None, "recognised_s": None, "handled_s": None, "end_to_command_ms": None}
+        for h in p["heard"]:
+            ev = next((e for e in heard if abs(e["t_s"] - h["polled_s"]) < 2e-4 and e["text"] == h["text"]), None)
+            if ev is not None and ev["command"] is not None and ev["command"] == want:
+                row.update(command=want, confidence=h["confidence"], recognised_s=h["recognised_s"],
+                           handled_s=ev["t_s"], end_to_command_ms=round((ev["t_s"] - p["end_s"]) * 1000, 1))
+                latencies.append(row["end_to_command_ms"])
+                break
+        if want == "stop" and row["recognised_s"] is not None:
+            ready = row["recognised_s"] - 1e-4          # times are rounded to 0.1 ms
+            zero = next((t for t, z, _ in drive if t >= ready and z), None)
+            before = [cmd for t, _, cmd in drive if t < ready]
+            row.update(zero_speed_s=round(zero, 4) if zero is not None else None,
+                       ticks_late=None if zero is None else sum(ready <= t < zero - 1e-4 for t, _, _ in drive),
+                       wheel_rps_before=list(before[-1]) if before else None,
+                       end_to_zero_ms=None if zero is None else round((zero - p["end_s"]) * 1000, 1))
+        rows.append(row)
+    scripted = [r for r in rows if r["repeat"] == 0]
+    # a scripted phrase counts as recognised when it or one of its repeats became its command
+    done = {r["first_start_s"] for r in rows if r["command"] is not None}
+    return {
+        "path": log["path"],
+        "phrases_scripted": len(scripted),
+        "recognised_first_time": sum(r["command"] is not None for r in scripted),
+        "recognised_with_repeats": sum(r["start_s"] in done for r in scripted),
+        "repeats": len(rows) - len(scripted),
+        "end_to_command_ms_median": float(np.median(latencies)) if latencies else None,
+        "end_to_command_ms_max": max(latencies) if latencies else None,
+        "unmatched": log["unmatched"],
+        "phrases": rows,
+    }

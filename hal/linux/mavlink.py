@@ -13,9 +13,18 @@ yaw_rate = -omega (REP 103 counter-clockwise positive).
 
 Supervision: a missing autopilot HEARTBEAT for heartbeat_timeout_s is DeviceDisconnected on
 every device of the link until heartbeats come back.
+
+Bad input: the link locks onto one autopilot, the first vehicle HEARTBEAT heard (or the
+configured `autopilot_system`), and takes messages, acknowledgements and heartbeats only from
+its system and component: another vehicle, a GCS or a spoofer on the same wire can neither
+keep a dead link alive nor redirect the drive's targets. Every other frame is counted and
+dropped (`counts`: bad CRC or framing, unknown message id, foreign source, backlog overflow),
+with a warning logged at most every few seconds. Values a device turns into a sample are
+checked (finite, in range): a bad one is DeviceBadData.
 """
 from __future__ import annotations
 
+import inspect
 import logging
 import math
 import threading
@@ -33,6 +42,10 @@ ROVER_GUIDED = 15
 # ignore x y z, vy vz, afx afy afz, yaw; use vx and yaw_rate
 TYPE_MASK_VX_YAWRATE = 1 | 2 | 4 | 16 | 32 | 64 | 128 | 256 | 1024
 GPS_FIX_TO_NMEA = {0: 0, 1: 0, 2: 1, 3: 1, 4: 2, 5: 5, 6: 4, 7: 1, 8: 6}   # GPS_FIX_TYPE -> GGA quality
+MAX_BACKLOG_BYTES = 65_536      # unparsed receive buffer; more is a flood and is dropped
+MAX_FRAMES_PER_DRAIN = 64       # frames parsed per hold of the I/O lock: a flood cannot hold up a send
+REJECT_LOG_PERIOD_S = 5.0       # at most one warning per this about dropped frames
+MAX_WHEEL_DISTANCE_M = 1e7      # beyond this a cumulative wheel distance is corrupt, not travelled
 
 
 @dataclass(frozen=True)
@@ -45,6 +58,7 @@ class MavlinkLinkSettings:
     stream_rate_hz: float = setting(50.0, gt=0, le=400, doc="requested rate of IMU, attitude, wheel distance")
     imu_message: str = setting("SCALED_IMU", doc="SCALED_IMU or RAW_IMU for the gyro")
     raw_imu_gyro_lsb_rps: float = setting(0.001, gt=0, doc="RAW_IMU gyro units (ArduPilot sends mrad/s)")
+    autopilot_system: int = setting(0, ge=0, le=255, doc="the autopilot's SYSID_THISMAV; 0: the first autopilot heard")
 
     def __post_init__(self):
         if self.imu_message not in ("SCALED_IMU", "RAW_IMU"):
@@ -96,18 +110,28 @@ class MavlinkLink:
         self.clock = clock
         self.refs = 0
         self._lock = threading.Lock()
-        self.latest: dict[str, tuple[int, int, object]] = {}   # type -> (t_ns, seq, msg)
-        self.acks: dict[int, int] = {}                          # command -> result
+        # pymavlink's connection is not thread-safe (its UDP client set changes under a send,
+        # its send sequence number): every receive and send holds this
+        self._io = threading.Lock()
+        self.latest: dict[str, tuple[int, int, object]] = {}   # type -> (t_ns, seq, msg), the autopilot's
+        self.acks: dict[int, int] = {}                          # command -> result, for commands sent
+        self._pending: set[int] = set()                         # commands waiting for an ack
         self.heartbeat_ns: int | None = None
         self.heartbeat = None
         self.target = (1, 1)
-        self.bad_packets = 0
+        self.locked: tuple[int, int] | None = None              # (system, component) of the autopilot
+        self.counts = {"accepted": 0, "bad": 0, "unknown": 0, "foreign": 0, "overflow": 0}
+        self._next_reject_log = 0.0
         self._stop = threading.Event()
+        extra = {}
+        if "udp_timeout" in inspect.signature(mavutil.mavlink_connection).parameters:
+            # udpin answers every address it heard from: forget senders silent this long
+            extra["udp_timeout"] = max(5.0, 2 * settings.heartbeat_timeout_s)
         try:
             self.mav = mavutil.mavlink_connection(settings.connection, baud=settings.baud_rate,
                                                   source_system=settings.source_system,
                                                   source_component=settings.source_component,
-                                                  autoreconnect=True, dialect="ardupilotmega")
+                                                  autoreconnect=True, dialect="ardupilotmega", **extra)
         except Exception as exc:   # serial.SerialException, OSError, socket errors
             raise DeviceDisconnected(role, f"cannot open MAVLink {settings.connection}: {exc}") from exc
         self._thread = threading.Thread(target=self._run, name="mavlink-rx", daemon=True)
@@ -115,41 +139,117 @@ class MavlinkLink:
         self._hb_thread = threading.Thread(target=self._send_heartbeats, name="mavlink-hb", daemon=True)
         self._hb_thread.start()
 
+    @property
+    def bad_packets(self) -> int:
+        return self.counts["bad"]
+
     def _run(self) -> None:
+        more = False                          # the last drain stopped at its cap
         while not self._stop.is_set():
+            msgs = []
             try:
-                msg = self.mav.recv_match(blocking=True, timeout=0.05)
-            except Exception as exc:  # a garbled frame or a closed socket
+                if not more:
+                    self.mav.select(0.05)    # wait outside the lock; then drain what is there
+                with self._io:
+                    while len(msgs) < MAX_FRAMES_PER_DRAIN:
+                        msg = self.mav.recv_match(blocking=False)
+                        if msg is None:
+                            break
+                        msgs.append(msg)
+                    self._bound_backlog()
+            except Exception as exc:  # a garbled frame pymavlink did not absorb, or a closed port
                 if self._stop.is_set():
                     return
-                self.bad_packets += 1
-                log.debug("mavlink rx: %s", exc)
+                self._reject("bad", f"receive: {exc}")
                 time.sleep(0.01)
-                continue
-            if msg is None:
-                continue
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                self.bad_packets += 1
-                continue
-            now = self.clock.now_ns()
-            with self._lock:
+            more = len(msgs) >= MAX_FRAMES_PER_DRAIN
+            for msg in msgs:
+                try:
+                    self._take(msg)
+                except Exception as exc:   # a frame pymavlink decoded into something odd: drop it, live on
+                    self._reject("bad", f"{type(exc).__name__}: {exc}")
+
+    def send(self, name: str, *args) -> None:
+        """pymavlink's `<name>_send(*args)`, under the I/O lock. OSError when the port is gone."""
+        with self._io:
+            getattr(self.mav.mav, name + "_send")(*args)
+
+    def _take(self, msg) -> None:
+        """Keep one received message if it is the autopilot's and known; count it otherwise."""
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "BAD_DATA":
+            self._reject("bad", getattr(msg, "reason", "bad data"))
+            return
+        if kind.startswith("UNKNOWN_"):
+            self._forget(msg, src, kind)
+            self._reject("unknown", kind)
+            return
+        now = self.clock.now_ns()
+        with self._lock:
+            if self.locked is None and kind == "HEARTBEAT" and self._is_autopilot(msg):
+                self.locked = self.target = src
+                log.info("mavlink: autopilot is system %d component %d (type %d)", src[0], src[1], msg.type)
+            if src != self.locked:
+                foreign = True
+            else:
+                foreign = False
+                self.counts["accepted"] += 1
                 if kind == "HEARTBEAT":
-                    if msg.type in (6, 18):          # a GCS or an onboard computer, not the autopilot
-                        continue
                     self.heartbeat_ns, self.heartbeat = now, msg
-                    self.target = (msg.get_srcSystem(), msg.get_srcComponent())
-                elif kind == "COMMAND_ACK":
+                elif kind == "COMMAND_ACK" and msg.command in self._pending:
                     self.acks[msg.command] = msg.result
                 seq = self.latest.get(kind, (0, 0, None))[1] + 1
                 self.latest[kind] = (now, seq, msg)
+        if foreign:
+            self._forget(msg, src, kind)
+            self._reject("foreign", f"{kind} from system {src[0]} component {src[1]}")
+
+    def _is_autopilot(self, hb) -> bool:
+        want = self.settings.autopilot_system
+        return (want == 0 or hb.get_srcSystem() == want) and self.mav.probably_vehicle_heartbeat(hb)
+
+    def _forget(self, msg, src: tuple[int, int], kind: str) -> None:
+        """Drop what pymavlink cached for a frame we reject (it keeps the newest message of
+        every type of every source, "UNKNOWN_<id>" included): noise must not grow memory."""
+        mav = self.mav
+        state, last_seq = getattr(mav, "sysid_state", {}), getattr(mav, "last_seq", {})
+        if src != self.locked:
+            last_seq.pop(src, None)
+        kept = {getattr(mav, "sysid", 0), self.locked[0] if self.locked else None}   # pymavlink's own, ours
+        if src[0] not in kept:
+            state.pop(src[0], None)
+        elif src[0] in state:
+            state[src[0]].messages.pop(kind, None)
+        params = getattr(mav, "param_state", {})
+        if len(params) > 1:       # we never fetch parameters: a PARAM_VALUE flood would grow these
+            own = getattr(mav, "param_sysid", None)
+            for key in [k for k in params if k != own]:
+                del params[key]
+
+    def _bound_backlog(self) -> None:
+        # over UDP pymavlink reads a datagram per message: datagrams of many frames pile up
+        parser = getattr(self.mav, "mav", None)
+        if parser is None or parser.buf_len() <= MAX_BACKLOG_BYTES:
+            return
+        parser.buf, parser.buf_index = bytearray(), 0
+        parser.expected_length = 8     # pymavlink's initial HEADER_LEN_V1 + 2
+        self._reject("overflow", f"receive backlog over {MAX_BACKLOG_BYTES} bytes dropped")
+
+    def _reject(self, why: str, detail: str) -> None:
+        self.counts[why] += 1
+        now = time.monotonic()
+        if now >= self._next_reject_log:
+            self._next_reject_log = now + REJECT_LOG_PERIOD_S
+            log.warning("mavlink %s: dropped frames so far %s (last: %s)", self.settings.connection,
+                        {k: v for k, v in self.counts.items() if k != "accepted"}, detail)
 
     def _send_heartbeats(self) -> None:
         # ArduPilot's GCS failsafe watches for our heartbeat (1 Hz)
         m = self._mavutil.mavlink
         while not self._stop.wait(1.0):
             try:
-                self.mav.mav.heartbeat_send(m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.send("heartbeat", m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             except Exception as exc:
                 log.debug("heartbeat send: %s", exc)
 
@@ -184,21 +284,29 @@ class MavlinkLink:
         p = list(params) + [0.0] * (7 - len(params))
         with self._lock:
             self.acks.pop(cmd, None)
-        self.mav.mav.command_long_send(self.target[0], self.target[1], cmd, 0, *p)
+        self.send("command_long", self.target[0], self.target[1], cmd, 0, *p)
 
     def command_acked(self, role: str, cmd: int, timeout_s: float, *params: float) -> None:
-        self.command(cmd, *params)
-        deadline = time.monotonic() + timeout_s
-        while True:
+        with self._lock:
+            self._pending.add(cmd)
+        try:
+            self.command(cmd, *params)
+            deadline = time.monotonic() + timeout_s
+            while True:
+                with self._lock:
+                    result = self.acks.pop(cmd, None)
+                if result is not None:
+                    if result != 0:
+                        raise DeviceBadData(role, f"autopilot refused command {cmd}: MAV_RESULT {result}")
+                    return
+                if time.monotonic() > deadline:
+                    raise DeviceTimeout(role, f"no COMMAND_ACK for command {cmd} in {timeout_s:g} s")
+                time.sleep(0.005)
+        except OSError as exc:
+            raise DeviceDisconnected(role, f"send command {cmd}: {exc}") from exc
+        finally:
             with self._lock:
-                result = self.acks.get(cmd)
-            if result is not None:
-                if result != 0:
-                    raise DeviceBadData(role, f"autopilot refused command {cmd}: MAV_RESULT {result}")
-                return
-            if time.monotonic() > deadline:
-                raise DeviceTimeout(role, f"no COMMAND_ACK for command {cmd} in {timeout_s:g} s")
-            time.sleep(0.005)
+                self._pending.discard(cmd)
 
     def close(self) -> None:
         self._stop.set()
@@ -248,7 +356,7 @@ class _OnLink:
                 "autopilot": getattr(hb, "autopilot", None), "vehicle_type": getattr(hb, "type", None),
                 "system": self.link.target[0], "armed": bool(hb and hb.base_mode & 128),
                 "custom_mode": getattr(hb, "custom_mode", None),
-                "messages": sorted(self.link.latest)}
+                "messages": sorted(self.link.latest), "frames": dict(self.link.counts)}
 
     def close(self) -> None:
         if self._closed:
@@ -288,8 +396,8 @@ class MavlinkDrive(_OnLink):
 
     def _send(self, v_mps: float, omega_rps: float) -> None:
         t_boot_ms = (self.clock.now_ns() // 1_000_000) & 0xFFFFFFFF
-        self.link.mav.mav.set_position_target_local_ned_send(
-            t_boot_ms, self.link.target[0], self.link.target[1], self._m.MAV_FRAME_BODY_NED,
+        self.link.send(
+            "set_position_target_local_ned", t_boot_ms, self.link.target[0], self.link.target[1], self._m.MAV_FRAME_BODY_NED,
             TYPE_MASK_VX_YAWRATE, 0, 0, 0, v_mps, 0, 0, 0, 0, 0, 0, -omega_rps)
 
     def _run(self) -> None:
@@ -306,10 +414,17 @@ class MavlinkDrive(_OnLink):
 
     def set_velocity(self, v_mps: float, omega_rps: float) -> None:
         self.link.check(self.role)
+        v, w = float(v_mps), float(omega_rps)
+        if not (math.isfinite(v) and math.isfinite(w)):
+            self.stop()
+            raise DeviceBadData(self.role, f"non-finite velocity command ({v}, {w}): stopped")
         with self._lock:
-            self._cmd = (float(v_mps), float(omega_rps))
+            self._cmd = (v, w)
             self._last_cmd_ns = self.clock.now_ns()
-        self._send(v_mps, omega_rps)
+        try:
+            self._send(v, w)
+        except OSError as exc:    # serial.SerialException is one
+            raise DeviceDisconnected(self.role, f"send target: {exc}") from exc
 
     def set_wheel_velocities(self, left_rps: float, right_rps: float) -> None:
         s = self.settings
@@ -336,10 +451,13 @@ class MavlinkDrive(_OnLink):
         t_ns, seq, msg = got
         if self._last is not None and seq == self._last_wheel:
             return self._last
-        if msg.count < 2:
+        if not 2 <= msg.count <= len(msg.distance):
             raise DeviceBadData(self.role, f"WHEEL_DISTANCE has {msg.count} wheels, expected 2")
+        d_left, d_right = float(msg.distance[0]), float(msg.distance[1])
+        if not all(math.isfinite(d) and abs(d) <= MAX_WHEEL_DISTANCE_M for d in (d_left, d_right)):
+            raise DeviceBadData(self.role, f"WHEEL_DISTANCE out of range: {d_left!r}, {d_right!r} m")
         r = self.settings.wheel_radius_m
-        left, right = msg.distance[0] / r, msg.distance[1] / r
+        left, right = d_left / r, d_right / r
         # rates over the autopilot's own timestamps: receive times jitter with the link
         prev_us = self._last_wheel_us
         if self._last is not None and prev_us is not None and msg.time_usec > prev_us:
@@ -385,7 +503,12 @@ class MavlinkGyro(_OnLink):
     def attitude(self) -> tuple[float, float, float] | None:
         """(roll, pitch, yaw) rad from ATTITUDE, NED: yaw clockwise from north."""
         got = self._fresh("ATTITUDE")
-        return None if got is None else (got[2].roll, got[2].pitch, got[2].yaw)
+        if got is None:
+            return None
+        angles = (float(got[2].roll), float(got[2].pitch), float(got[2].yaw))
+        if not all(math.isfinite(a) and abs(a) <= 2 * math.pi for a in angles):
+            raise DeviceBadData(self.role, f"ATTITUDE out of range: {angles}")
+        return angles
 
 
 class MavlinkGps(_OnLink):
@@ -399,6 +522,8 @@ class MavlinkGps(_OnLink):
         quality = GPS_FIX_TO_NMEA.get(msg.fix_type, 0)
         if quality == 0:
             return None
+        if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7):
+            raise DeviceBadData(self.role, f"GPS_RAW_INT position out of range: lat {msg.lat}, lon {msg.lon} (1e-7 deg)")
         hdop = msg.eph / 100.0 if msg.eph != 65535 else float("nan")
         return GpsFix(t_ns, seq, msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0, hdop, quality, msg.satellites_visible)
 

@@ -108,3 +108,81 @@ def test_same_seed_same_report(tmp_path):
     a = _run("crossing", tmp_path / "a", 2.0, seed=5)
     b = _run("crossing", tmp_path / "b", 2.0, seed=5)
     assert strip(a) == strip(b)
+
+
+# ------------------------------------------------------------------ bounded scorecard accumulators
+
+def test_sample_median_is_exact_up_to_capacity_then_a_uniform_sample():
+    from robotapp.simrun import SampleMedian
+    rng = np.random.default_rng(3)
+    exact = SampleMedian(capacity=5000)
+    values = rng.exponential(0.05, 4999)
+    for chunk in np.array_split(values, 7):
+        exact.add(chunk)
+    assert exact.n == 4999 and exact.median() == float(np.median(values))
+
+    # 40x the capacity, the stream drifting upward: a sample of only the first values (the old
+    # cap) or of the last ones would miss the overall median by far more than the tolerance
+    long = SampleMedian(capacity=5000)
+    stream = [rng.uniform(0, 1, 1000) + k / 200 for k in range(200)]
+    for chunk in stream:
+        long.add(chunk)
+    truth = float(np.median(np.concatenate(stream)))
+    assert long.n == 200_000
+    assert abs(long.median() - truth) < 0.03, (long.median(), truth)
+
+
+def test_sample_median_memory_stays_flat_past_capacity():
+    import tracemalloc
+    from robotapp.simrun import SampleMedian
+    m = SampleMedian(capacity=20_000)
+    rng = np.random.default_rng(0)
+    tracemalloc.start()
+    try:
+        for _ in range(30):                       # fill it
+            m.add(rng.random(1000))
+        before = tracemalloc.get_traced_memory()[0]
+        for _ in range(300):                      # 15x its capacity more
+            m.add(rng.random(1000))
+        after = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    assert m.n == 330_000
+    assert after - before < 50_000, after - before   # 2.4 MB of values went through
+
+
+def test_count_median_and_running_mean_match_numpy():
+    from robotapp.simrun import CountMedian, RunningMean
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 3, 10, 11, 1000):
+        xs = rng.integers(0, 600, n)
+        cm = CountMedian()
+        for x in xs:
+            cm.add(x)
+        assert cm.median() == float(np.median(xs)), n
+    assert CountMedian().median() is None and RunningMean().mean() is None
+    ys = rng.exponential(0.02, 50_000)
+    rm = RunningMean()
+    for y in ys:
+        rm.add(float(y))
+    assert rm.n == len(ys) and rm.mean() == pytest.approx(float(np.mean(ys)), rel=1e-12)
+
+
+def test_append_counter_counts_what_a_bounded_queue_drops():
+    import collections
+    from robotapp.simrun import AppendCounter
+    q = collections.deque([{"k": 0}], maxlen=5)
+    c = AppendCounter(q)
+    for tick in range(1, 8):                      # 1, 2, 3, ... events per tick
+        for i in range(tick % 4):
+            q.append({"k": (tick, i)})
+        c.update()
+    c.update()                                    # nothing new: nothing counted twice
+    appended = sum(t % 4 for t in range(1, 8))
+    assert c.total == 1 + appended and c.dropped == 1 + appended - 5
+    equal = collections.deque(maxlen=3)
+    c2 = AppendCounter(equal)
+    for _ in range(4):
+        equal.append({"kind": "say"})             # equal but distinct entries: identity, not equality
+        c2.update()
+    assert c2.total == 4 and c2.dropped == 1

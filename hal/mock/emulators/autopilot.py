@@ -60,6 +60,22 @@ class FakeAutopilot:
     def silence(self, on: bool = True) -> None:
         self._silent = on
 
+    def encoder(self, system: int | None = None, component: int = 1):
+        """A MAVLink 2 encoder that signs frames as `system` (default: this autopilot):
+        `enc.wheel_distance_encode(...).pack(enc)` is the bytes of one frame."""
+        enc = self.m.MAVLink(None, srcSystem=self.system if system is None else system, srcComponent=component)
+        enc.robust_parsing = True
+        return enc
+
+    def inject(self, data: bytes) -> None:
+        """Raw bytes on the link from the autopilot's own socket, as line noise or a corrupted
+        frame would arrive on its serial port (one datagram; empty sends nothing)."""
+        if data:
+            try:
+                self.mav.write(data)
+            except OSError:
+                pass  # nobody listening yet, as on a radio
+
     # -------------------------------------------------------- receive
     def _rx(self) -> None:
         while not self._stop.is_set():
