@@ -29,6 +29,7 @@ ADDR_TORQUE_ENABLE, ADDR_HARDWARE_ERROR, ADDR_BUS_WATCHDOG = 64, 70, 98
 ADDR_GOAL_VELOCITY, ADDR_PRESENT_VELOCITY, ADDR_PRESENT_POSITION = 104, 128, 132
 ADDR_INPUT_VOLTAGE, ADDR_TEMPERATURE = 144, 146
 VELOCITY_MODE = 1
+SETUP_ATTEMPTS = 3          # tries of each set-up transaction before the open fails
 RPM_PER_UNIT = 0.229
 TICKS_PER_REV = 4096
 RAD_PER_TICK = 2 * math.pi / TICKS_PER_REV
@@ -112,6 +113,19 @@ class DynamixelBus:
         finally:
             self.port.is_using = False
 
+    def settle(self, transaction, *args, attempts: int = SETUP_ATTEMPTS):
+        """A set-up transaction (idempotent), retried when its status packet does not come in
+        time: one missed right after the port opens, or on a busy host, should not fail the
+        open. The input is flushed first, so a late reply is not taken for the next one."""
+        for attempt in range(attempts):
+            try:
+                return transaction(*args)
+            except DeviceTimeout:
+                if attempt == attempts - 1:
+                    raise
+                log.info("%s: set-up transaction timed out; retrying (%d/%d)", self.role, attempt + 2, attempts)
+                self.port.clearPort()
+
     def ping(self, dxl_id: int) -> int:
         model, result, error = self._call(self.ph.ping, self.port, dxl_id)
         self._check("ping", result, error, dxl_id)
@@ -194,18 +208,18 @@ class DynamixelDrive:
         limits = []
         try:
             for dxl_id in bus.ids:
-                model = bus.ping(dxl_id)
+                model = bus.settle(bus.ping, dxl_id)
                 if model not in MODELS:
                     raise DeviceBadData(self.role, f"servo {dxl_id} is model {model}, not an X-series servo this driver knows")
                 self.models[dxl_id] = model
-                self.firmware[dxl_id] = bus.read(dxl_id, ADDR_FIRMWARE, 1)
-                bus.write(dxl_id, ADDR_TORQUE_ENABLE, 1, 0)            # EEPROM is writable only with torque off
-                bus.write(dxl_id, ADDR_OPERATING_MODE, 1, VELOCITY_MODE)
-                limits.append(bus.read(dxl_id, ADDR_VELOCITY_LIMIT, 4))
-                bus.write(dxl_id, ADDR_BUS_WATCHDOG, 1, 0)             # clears a tripped watchdog (-1)
-                bus.write(dxl_id, ADDR_GOAL_VELOCITY, 4, 0)
+                self.firmware[dxl_id] = bus.settle(bus.read, dxl_id, ADDR_FIRMWARE, 1)
+                bus.settle(bus.write, dxl_id, ADDR_TORQUE_ENABLE, 1, 0)      # EEPROM is writable only with torque off
+                bus.settle(bus.write, dxl_id, ADDR_OPERATING_MODE, 1, VELOCITY_MODE)
+                limits.append(bus.settle(bus.read, dxl_id, ADDR_VELOCITY_LIMIT, 4))
+                bus.settle(bus.write, dxl_id, ADDR_BUS_WATCHDOG, 1, 0)       # clears a tripped watchdog (-1)
+                bus.settle(bus.write, dxl_id, ADDR_GOAL_VELOCITY, 4, 0)
                 if s.bus_watchdog_s > 0:
-                    bus.write(dxl_id, ADDR_BUS_WATCHDOG, 1, max(1, round(s.bus_watchdog_s / 0.020)))
+                    bus.settle(bus.write, dxl_id, ADDR_BUS_WATCHDOG, 1, max(1, round(s.bus_watchdog_s / 0.020)))
                 self._check_hardware(bus, dxl_id)
                 bus.write(dxl_id, ADDR_TORQUE_ENABLE, 1, 1)
             present = bus.read_present()

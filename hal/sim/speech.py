@@ -4,19 +4,24 @@ With `recognise = true` (boards/sim.toml), each scripted phrase is spoken by esp
 user's voice, rate and pitch from the settings; cached on disk per text and voice), placed in
 a continuous 16 kHz microphone stream at the time the script says the user starts speaking,
 over pink background noise at the set level, and run through the Linux backend's own
-endpointer and recogniser (hal/linux/speech/recognizer.py: StreamSegmenter, Recognizer) in a
-worker thread, as the robot's microphone worker does.
+endpointer (hal/linux/speech/recognizer.py: StreamSegmenter) in a worker thread and its
+recogniser child process (hal/linux/speech/decoder_proc.py: DecoderProcess), as the robot's
+microphone worker does. A child that dies or hangs is reported by poll() as a DeviceError
+until it has been restarted (with the robot backend's backoff, in wall time; with the
+virtual clock, once a poll has raised the error, sim time stands still while the first
+restart runs); what was said meanwhile is dropped, as on the robot. (The `asr-crash` fault
+is injected at poll and does not kill the child.)
 
 Time. The stream's sample 0 is the world's t0. An Utterance's t_ns is the endpointer's end of
 speech, as on the robot. It is delivered at the sim time the real worker would have it: the
 segment is complete when the endpointer decides (stream time), its decode starts then (or
-when the decode before it ends: one worker) and takes the decode's measured CPU time times
-`decode_cpu_scale`, so a slow recogniser shows as latency. With the virtual clock the sim
-waits for the worker at every clock advance (never inside the robot's tick): pocketsphinx
-holds Python's GIL while it decodes, and a decode overlapping a tick would inflate the
-tick's measured time. CPU time varies by a few ms from run to run, so the tick that hears a
-phrase can differ by one between runs. With --realtime the worker runs alongside the loop,
-as on the robot, and a result is never earlier than the wall clock at which it was ready.
+when the decode before it ends: one worker) and takes the decode's CPU time in the child
+times `decode_cpu_scale`, so a slow recogniser shows as latency. With the virtual clock the
+sim waits for the worker at every clock advance (never inside the robot's tick), so a
+result's sim time does not depend on how fast this machine ran the sim. CPU time varies by
+a few ms from run to run, so the tick that hears a phrase can differ by one between runs.
+With --realtime the worker runs alongside the loop, as on the robot, and a result is never
+earlier than the wall clock at which it was ready.
 
 The user repeats a phrase (slower, as people do) when the robot's speech contains
 `repeat_cue` within REPEAT_WINDOW_S of the phrase's end, at most `repeats` times.
@@ -33,7 +38,6 @@ import logging
 import os
 import subprocess
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -211,6 +215,7 @@ class RecogniserWorker:
     each result stamped with the sim time it would be ready (see the module docstring)."""
 
     def __init__(self, t0_ns: int, cpu_scale: float, wall_clock=None):
+        from hal.linux.speech.decoder_proc import DecoderProcess
         from hal.linux.speech.recognizer import RecognizerTuning, StreamSegmenter
         self.t0_ns = t0_ns
         self.cpu_scale = cpu_scale
@@ -218,27 +223,29 @@ class RecogniserWorker:
         self.tuning = RecognizerTuning()
         self._segmenter = StreamSegmenter(self.tuning)
         self.frame_bytes = self._segmenter.frame_bytes
-        self._recogniser = None
-        self._rec_lock = threading.Lock()
+        self._decoder = DecoderProcess(self.tuning, "speech_in")
         self._cv = threading.Condition()
         self._inbox: collections.deque[bytes] = collections.deque()
+        self._up_from_s = 0.0                   # stream time the (re)started child was ready
         self._pushed = 0                        # bytes handed over / consumed by the worker
         self._consumed = 0
         self._busy_until_ns = 0
         self._results: list[Decoded] = []
         self._seq = 0
         self.error: DeviceError | None = None
+        self.error_reported = False             # a poll has raised self.error
+        self._restarting = False                # the first restart after a failure is running
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="sim-speech-in", daemon=True)
         self._thread.start()
 
     def set_phrases(self, phrases) -> None:
-        from hal.linux.speech.recognizer import Recognizer
-        with self._rec_lock:
-            if self._recogniser is None:
-                self._recogniser = Recognizer(phrases, self.tuning)
-            else:
-                self._recogniser.set_phrases(phrases)
+        """ValueError for a word the dictionary lacks; a child that cannot start is reported
+        by poll() (self.error) and restarted by the worker at its next segment."""
+        try:
+            self._decoder.set_phrases(phrases)
+        except DeviceError as exc:
+            self._failed(exc)
 
     def push(self, pcm: bytes) -> None:
         with self._cv:
@@ -250,7 +257,14 @@ class RecogniserWorker:
         """Return once the worker has consumed all audio handed over and decoded what it
         found (the virtual clock: the sim waits, so decoding never overlaps a robot tick)."""
         with self._cv:
-            while not self._closed and self.error is None and self._consumed != self._pushed:
+            while not self._closed:
+                if self.error is not None:
+                    # a dead child: a poll must see the error first; then sim time stands still
+                    # while the first restart runs (a failed one lets the sim go on, poll raising)
+                    if not self.error_reported or not self._restarting:
+                        return
+                elif self._consumed == self._pushed:
+                    return
                 self._cv.wait(SETTLE_WAIT_S)
 
     def take_due(self, now_ns: int) -> list[Decoded]:
@@ -264,16 +278,48 @@ class RecogniserWorker:
             self._closed = True
             self._cv.notify_all()
         self._thread.join(timeout=10)
+        self._decoder.close()
 
     def _run(self) -> None:
         try:
             self._loop()
         except Exception as exc:     # the worker reports, never dies silently
-            err = exc if isinstance(exc, DeviceError) else DeviceError("speech_in", f"recogniser failed: {exc}")
-            log.error("sim speech in: %s", err)
+            self._failed(exc if isinstance(exc, DeviceError) else DeviceError("speech_in", f"recogniser failed: {exc}"))
+
+    def _failed(self, err: DeviceError) -> None:
+        log.error("sim speech in: %s", err)
+        with self._cv:
+            self.error = err
+            self.error_reported = False
+            self._cv.notify_all()
+
+    def _restart(self) -> bool:
+        """New children (backoff between, wall time) until one runs; False when closed."""
+        from hal.linux.speech.decoder_proc import Backoff
+        from hal.linux.speech.listen import RESTART_BACKOFF_S
+        backoff = Backoff(*RESTART_BACKOFF_S)
+        with self._cv:
+            self._restarting = True
+        while True:
             with self._cv:
-                self.error = err
+                if self._cv.wait_for(lambda: self._closed, backoff.next_s()):
+                    return False
+            try:
+                self._decoder.restart()
+            except (DeviceError, ValueError) as exc:
+                log.error("sim speech in: recogniser restart failed: %s", exc)
+                with self._cv:
+                    self._restarting = False
+                    self._cv.notify_all()
+                continue
+            log.warning("sim speech in: recogniser process %s running again", self._decoder.pid)
+            with self._cv:
+                self.error = None
+                self._restarting = False
+                # as on the robot: what was said while it was down is dropped, not decoded late
+                self._up_from_s = self._pushed / 2 / SAMPLE_RATE_HZ
                 self._cv.notify_all()
+            return True
 
     def _loop(self) -> None:
         pending = b""
@@ -285,6 +331,9 @@ class RecogniserWorker:
                 if self._closed:
                     return
                 chunk = self._inbox.popleft()
+                failed = self.error is not None
+            if failed and not self._restart():      # set_phrases could not start one: try again
+                return
             pending += chunk
             whole = len(pending) // self.frame_bytes * self.frame_bytes
             for off in range(0, whole, self.frame_bytes):
@@ -296,16 +345,22 @@ class RecogniserWorker:
                 self._cv.notify_all()
 
     def _decode(self, start_s: float, end_s: float, pcm: bytes, read_s: float) -> None:
+        if end_s < self._up_from_s:
+            log.warning("sim speech in: dropped a segment heard while the recogniser was down")
+            return
         ready_ns = self.t0_ns + int(round(read_s * 1e9))          # the endpointer's decision
         start_ns = max(ready_ns, self._busy_until_ns)
-        cpu0 = time.thread_time_ns()
-        with self._rec_lock:
-            rec = self._recogniser
-            if rec is None:
-                log.warning("sim speech in: speech heard before the application set the grammar; dropped")
-                return
-            text, conf = rec.decode_segment(pcm)
-        cpu = time.thread_time_ns() - cpu0
+        if self._decoder.phrases is None:
+            log.warning("sim speech in: speech heard before the application set the grammar; dropped")
+            return
+        try:
+            res = self._decoder.decode(pcm)
+        except DeviceError as exc:
+            self._failed(exc)
+            self._restart()
+            return
+        text, conf = res.text, res.confidence
+        cpu = int(res.cpu_s * 1e9)
         deliver = start_ns + int(cpu * self.cpu_scale)
         if self.wall_clock is not None:
             deliver = max(deliver, self.wall_clock())
@@ -473,8 +528,10 @@ class SimSpeechIn:
                 self.phrases.sort(key=lambda p: p.start_ns)
 
     def _poll_audio(self, now: int) -> list[Utterance]:
-        if self._worker.error is not None:
-            raise self._worker.error
+        err = self._worker.error
+        if err is not None:
+            self._worker.error_reported = True
+            raise err
         out = []
         for d in self._worker.take_due(now):
             out.append(d.utterance)

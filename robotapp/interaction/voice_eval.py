@@ -209,10 +209,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=1, help="only every N-th utterance (a quick subset while tuning)")
     ap.add_argument("--sweep", action="store_true", help="also score a range of confidence thresholds")
     ap.add_argument("--errors", action="store_true", help="list misrecognitions and false accepts")
+    ap.add_argument("--loop-stall", action="store_true",
+                    help="instead: how much decoding slows the robot's loop (hal/linux/speech/loop_stall.py)")
+    ap.add_argument("--rounds", type=int, default=3, help="--loop-stall: times every mode is measured")
     args = ap.parse_args(argv)
     if not have_espeak():
         print("voice-eval: espeak-ng is not installed (apt-get install espeak-ng)", file=sys.stderr)
         return 2
+    if args.loop_stall:
+        from hal.linux.speech.loop_stall import measure
+        for name, row in measure(grammar_phrases(), rounds=args.rounds, print_row=lambda r: print(r, flush=True)).items():
+            print(json.dumps({"mode": name, **row}))
+        return 0
     items = build_set(args.split, args.limit)[:: max(1, args.every)]
     t0 = time.monotonic()
     results = run(items, progress=lambda s: print(s, file=sys.stderr))

@@ -260,6 +260,25 @@ def test_dynamixel_missing_port_and_servo():
         emu.close()
 
 
+def test_dynamixel_open_survives_missed_status_packets():
+    from hal.linux.dynamixel import SETUP_ATTEMPTS, DynamixelDrive, DynamixelDriveSettings
+    from hal.mock.emulators.dynamixel import DynamixelEmulator, EmulatedServo
+    ctx = BuildContext("t", clock=MonotonicClock())
+    emu = DynamixelEmulator([EmulatedServo(1), EmulatedServo(2)])
+    try:
+        emu.drop_next = SETUP_ATTEMPTS - 1          # the first ping goes unanswered, and its retry
+        drive = DynamixelDrive(DynamixelDriveSettings(port=emu.port), ctx)
+        try:
+            assert set(drive.models) == {1, 2}
+        finally:
+            drive.close()
+        emu.drop_next = SETUP_ATTEMPTS              # every try of the first ping: the open fails
+        with pytest.raises(DeviceTimeout, match="servo 1 did not answer"):
+            DynamixelDrive(DynamixelDriveSettings(port=emu.port), ctx)
+    finally:
+        emu.close()
+
+
 # ------------------------------------------------------------------ MAVLink
 
 def test_mavlink_arms_in_guided_and_sends_checked_targets():

@@ -98,15 +98,7 @@ def test_the_user_repeats_when_the_robot_asks(voice, speech_device):
     assert len(dev.phrase_log()["phrases"]) == 2
 
 
-def test_a_failing_recogniser_is_a_device_error(voice, speech_device, monkeypatch):
-    from hal.linux.speech.recognizer import Recognizer
-
-    def broken(self, pcm):
-        raise RuntimeError("decoder state corrupt")
-    monkeypatch.setattr(Recognizer, "decode_segment", broken)
-    dev, clock, _ = speech_device([{"at_s": 0.5, "text": "go"}])
-    with pytest.raises(DeviceError, match="recogniser failed: decoder state corrupt"):
-        run_for(dev, clock, 3.0)
+# a recogniser that dies: tests/interaction/test_decoder_process.py (the sim's child included)
 
 
 def test_a_voice_espeak_does_not_have_is_a_config_error(voice, speech_device):

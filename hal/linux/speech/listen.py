@@ -1,11 +1,24 @@
-"""Speech in: ALSA capture at 16 kHz mono -> pocketsphinx endpointer -> grammar decoder.
+"""Speech in: ALSA capture at 16 kHz mono -> pocketsphinx endpointer -> grammar decoder in a
+child process.
 
 Capture is `arecord` in a subprocess (alsa-utils, already on any board that plays sound with
 aplay): no Python audio binding to build, and a dead microphone shows as an exit code and
-a message on stderr rather than a hang. A worker thread reads raw frames from its pipe,
+a message on stderr rather than a hang. The capture thread reads raw frames from its pipe and
 feeds the endpointer (recognizer.StreamSegmenter, which widens each segment by a pre- and
-post-roll), decodes each finished segment and puts the Utterance in a bounded
-deque (the oldest is dropped when the loop does not poll). poll() only drains that deque.
+post-roll); it never waits for a decode, so the pipe never overflows. Each finished segment
+goes into a bounded queue; the decode thread hands it to the recogniser's child process
+(decoder_proc.DecoderProcess) and puts the Utterance in a bounded deque (the oldest is
+dropped when the loop does not poll). poll() only drains that deque.
+
+Why a child process: pocketsphinx holds the GIL while it decodes; decoded in this process it
+stalled the robot's loop to about a quarter of its rate for ~0.2 s per utterance (README.md
+here). While the decode thread waits on the child's pipe it holds no GIL.
+
+A dead or hung child (no answer within hang_timeout_s + the segment's length) is killed and
+reported: poll() raises the DeviceError until a new child runs (the supervisor stops the
+robot and latches the fault: the user could not have said "stop"). The decode thread restarts
+it with a doubling backoff (RESTART_BACKOFF_S); segments that ended before the new child was
+ready are dropped (a "go" said to a dead recogniser must not act seconds later).
 
 Utterance.t_ns is the end of speech on the HAL clock: the clock when the frame was read,
 minus the audio that was read after the endpointer's speech end.
@@ -24,13 +37,17 @@ from dataclasses import dataclass
 
 from hal.errors import DeviceDisconnected, DeviceError
 from hal.interfaces import Utterance
-from hal.linux.speech.recognizer import SAMPLE_RATE_HZ, Recognizer, RecognizerTuning, StreamSegmenter
+from hal.linux.speech.decoder_proc import HANG_TIMEOUT_S, START_TIMEOUT_S, Backoff, DecoderProcess
+from hal.linux.speech.recognizer import SAMPLE_RATE_HZ, RecognizerTuning, StreamSegmenter
 from hal.schema import setting
 from hal.settings import SpeechInSettings
 
 log = logging.getLogger("hal.linux.speech")
 
 QUEUE_LEN = 8
+RESTART_BACKOFF_S = (0.5, 8.0)     # first and longest wait before starting a new child
+HEALTH_CHECK_S = 0.5               # an idle child is checked this often (a death is seen at once)
+BACKOFF_RESET_S = 30.0             # a child that lives this long resets the backoff
 
 
 @dataclass(frozen=True)
@@ -39,6 +56,9 @@ class PocketsphinxSpeechInSettings(SpeechInSettings):
     arecord: str = setting("arecord", doc="the arecord program")
     vad_mode: int = setting(RecognizerTuning.vad_mode, ge=0, le=3, doc="endpointer aggressiveness")
     max_utterance_s: float = setting(RecognizerTuning.max_utterance_s, gt=0.5, le=30)
+    hang_timeout_s: float = setting(HANG_TIMEOUT_S, gt=0.5, le=120,
+                                    doc="a decode longer than this plus the segment's length is a hung recogniser")
+    start_timeout_s: float = setting(START_TIMEOUT_S, gt=1, le=600, doc="the recogniser process's start-up limit")
 
     def __post_init__(self):
         if self.sample_rate_hz != SAMPLE_RATE_HZ:
@@ -53,53 +73,72 @@ def arecord_command(s: PocketsphinxSpeechInSettings) -> list[str]:
     return [s.arecord, "-q", "-D", s.device, "-f", "S16_LE", "-r", str(SAMPLE_RATE_HZ), "-c", "1", "-t", "raw"]
 
 
+@dataclass(frozen=True)
+class _Pending:
+    pcm: bytes
+    t_ns: int          # end of speech on the HAL clock
+
+
 class PocketsphinxSpeechIn:
     role = "speech_in"
 
-    def __init__(self, settings: PocketsphinxSpeechInSettings, ctx, source=None, phrases=None):
+    def __init__(self, settings: PocketsphinxSpeechInSettings, ctx, source=None, phrases=None,
+                 decoder: DecoderProcess | None = None):
         """source: a file-like object of raw 16 kHz int16 audio in place of arecord (tests,
         replays). Without it arecord is started on settings.device. phrases: the grammar now
-        (else the application sets it with set_phrases)."""
+        (else the application sets it with set_phrases). decoder: the recogniser process
+        (tests); by default one with the settings' tuning and timeouts."""
         self.settings = settings
         self.clock = ctx.clock
-        self._recognizer: Recognizer | None = None
-        self._rec_lock = threading.Lock()
+        self.decoder = decoder or DecoderProcess(settings.tuning(), self.role, settings.start_timeout_s,
+                                                 settings.hang_timeout_s)
         self._queue: collections.deque[Utterance] = collections.deque(maxlen=QUEUE_LEN)
+        self._segments: collections.deque[_Pending] = collections.deque(maxlen=QUEUE_LEN)
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
         self._seq = 0
-        self._error: DeviceError | None = None
+        self._busy = False                           # the decode thread holds a segment
+        self._error: DeviceError | None = None       # the capture's: permanent
+        self._decoder_error: DeviceError | None = None   # the recogniser's: until a restart
         self._closed = False
         self._proc = None
         if phrases is not None:
             self.set_phrases(phrases)
         if source is None:
             if shutil.which(settings.arecord) is None:
+                self.decoder.close()
                 raise DeviceDisconnected(self.role, f"{settings.arecord} not found (apt-get install alsa-utils)")
             self._proc = subprocess.Popen(arecord_command(settings), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             source = self._proc.stdout
         self._source = source
+        self._decoding = threading.Thread(target=self._decode_run, name="speech-decode", daemon=True)
+        self._decoding.start()
         self._thread = threading.Thread(target=self._run, name="speech-in", daemon=True)
         self._thread.start()
 
     # ------------------------------------------------------------- the contract
     def set_phrases(self, phrases) -> None:
-        """The command phrases to recognise (whole phrases only); replaces any earlier set."""
-        with self._rec_lock:
-            if self._recognizer is None:
-                self._recognizer = Recognizer(phrases, self.settings.tuning())
-            else:
-                self._recognizer.set_phrases(phrases)
+        """The command phrases to recognise (whole phrases only); replaces any earlier set.
+        A word missing from the dictionary raises ValueError. A recogniser process that
+        cannot start is not raised here: poll() reports it while it is being restarted."""
+        try:
+            self.decoder.set_phrases(phrases)
+        except DeviceError as exc:
+            self._decoder_failed(exc)
 
     def poll(self) -> list[Utterance]:
         with self._lock:
-            if self._error is not None:
-                raise self._error
+            err = self._error or self._decoder_error
+            if err is not None:
+                raise err
             out = list(self._queue)
             self._queue.clear()
         return out
 
     def close(self) -> None:
-        self._closed = True
+        with self._lock:
+            self._closed = True
+            self._wake.notify_all()
         if self._proc is not None and self._proc.poll() is None:
             self._proc.terminate()
             try:
@@ -107,14 +146,16 @@ class PocketsphinxSpeechIn:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
         self._thread.join(timeout=5)
+        self._decoding.join(timeout=5)
+        self.decoder.close()
 
-    # ------------------------------------------------------------- the worker
+    # ------------------------------------------------------------- capture
     def _run(self) -> None:
         try:
             self._capture()
         except Exception as exc:   # the worker must report, never die silently
             with self._lock:
-                self._error = exc if isinstance(exc, DeviceError) else DeviceError(self.role, f"recogniser failed: {exc}")
+                self._error = exc if isinstance(exc, DeviceError) else DeviceError(self.role, f"capture failed: {exc}")
             log.error("speech in: %s", self._error)
 
     def _capture(self) -> None:
@@ -131,20 +172,87 @@ class PocketsphinxSpeechIn:
                     err = self._proc.stderr.read().decode(errors="replace").strip()
                     raise DeviceDisconnected(self.role, f"arecord exited with {rc}: {err[:200]}")
                 for _, end_s, pcm in seg.flush():    # a source file ended
-                    self._decode(pcm, end_s, seg.read_s, now_ns)
+                    self._enqueue(pcm, end_s, seg.read_s, now_ns)
+                with self._lock:                     # this thread ends when all of it is decoded
+                    self._wake.wait_for(lambda: self._closed or self._decoder_error is not None
+                                        or (not self._segments and not self._busy))
                 return
             for _, end_s, pcm in seg.feed(frame):
-                self._decode(pcm, end_s, seg.read_s, now_ns)
+                self._enqueue(pcm, end_s, seg.read_s, now_ns)
 
-    def _decode(self, pcm: bytes, end_s: float, read_s: float, now_ns: int) -> None:
-        with self._rec_lock:
-            rec = self._recognizer
-            if rec is None:
-                log.warning("speech in: speech heard before the application set the grammar; dropped")
-                return
-            text, conf = rec.decode_segment(pcm)
+    def _enqueue(self, pcm: bytes, end_s: float, read_s: float, now_ns: int) -> None:
         t_ns = now_ns - int(max(0.0, read_s - end_s) * 1e9)
         with self._lock:
-            self._seq += 1
-            self._queue.append(Utterance(t_ns, self._seq, text, conf))
-        log.debug("heard %r (%.2f)", text, conf)
+            if len(self._segments) == self._segments.maxlen:
+                log.warning("speech in: the recogniser is behind; dropped the oldest segment")
+            self._segments.append(_Pending(pcm, t_ns))
+            self._wake.notify_all()
+
+    # ------------------------------------------------------------- decoding (its own thread)
+    def _decode_run(self) -> None:
+        backoff = Backoff(*RESTART_BACKOFF_S)
+        healthy_since_ns: int | None = None
+        while True:
+            with self._lock:
+                if self._busy:                 # the previous segment is done (or dropped)
+                    self._busy = False
+                    self._wake.notify_all()
+                if not self._segments and not self._closed:
+                    self._wake.wait(HEALTH_CHECK_S)
+                if self._closed:
+                    return
+                item = self._segments.popleft() if self._segments else None
+                self._busy = item is not None
+                failed = self._decoder_error is not None
+            if self.decoder.phrases is None:
+                if item is not None:
+                    log.warning("speech in: speech heard before the application set the grammar; dropped")
+                continue
+            if failed or not self.decoder.alive():
+                if not failed:
+                    self._decoder_failed(DeviceError(self.role, "the recogniser process exited"))
+                self._restart(backoff)
+                healthy_since_ns = self.clock.now_ns()
+                continue          # segments that waited for the restart are stale (see the docstring)
+            if healthy_since_ns is not None and self.clock.now_ns() - healthy_since_ns > BACKOFF_RESET_S * 1e9:
+                backoff.reset()
+                healthy_since_ns = None
+            if item is None:
+                continue
+            try:
+                res = self.decoder.decode(item.pcm)
+            except DeviceError as exc:
+                self._decoder_failed(exc)
+                continue
+            with self._lock:
+                self._seq += 1
+                self._queue.append(Utterance(item.t_ns, self._seq, res.text, res.confidence))
+            log.debug("heard %r (%.2f, %.0f ms CPU)", res.text, res.confidence, res.cpu_s * 1e3)
+
+    def _decoder_failed(self, exc: DeviceError) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._decoder_error = exc
+            self._wake.notify_all()
+        log.error("speech in: %s", exc)
+
+    def _restart(self, backoff: Backoff) -> None:
+        """Start new children until one runs (or close), waiting backoff delays between."""
+        while True:
+            delay_s = backoff.next_s()
+            with self._lock:
+                if self._closed or self._wake.wait_for(lambda: self._closed, delay_s):
+                    return
+            try:
+                self.decoder.restart()
+            except (DeviceError, ValueError) as exc:
+                log.error("speech in: recogniser restart failed: %s", exc)
+                continue
+            with self._lock:
+                self._decoder_error = None
+                stale = len(self._segments)
+                self._segments.clear()
+            log.warning("speech in: recogniser process %s running again%s", self.decoder.pid,
+                        f"; dropped {stale} segment(s) heard while it was down" if stale else "")
+            return

@@ -215,8 +215,9 @@ _FILLERS = ("<sil>", "<s>", "</s>", "(NULL)")
 
 class Recognizer:
     """One pocketsphinx decoder with the command grammar and a phone loop. Not thread-safe:
-    one owner thread (the capture worker), or the caller of decode_pcm; a lock guards against
-    misuse."""
+    one owner (the recogniser child process, decoder_child.py, on the robot and in the sim;
+    the caller of decode_pcm in tools); a lock guards against misuse. It holds the GIL while
+    it decodes: never run it in the robot loop's process."""
 
     def __init__(self, phrases, tuning: RecognizerTuning | None = None):
         from pocketsphinx import Decoder, get_model_path

@@ -219,6 +219,7 @@ class DynamixelEmulator:
         self.instructions: list[tuple[int, int]] = []     # (id, instruction) heard, bounded below
         self.crc_errors = 0
         self.corrupt_next = 0      # flip a CRC byte in the next N status packets
+        self.drop_next = 0         # answer none of the next N addressed instructions (a missed status)
         self._buf = bytearray()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -298,6 +299,9 @@ class DynamixelEmulator:
         servo = self.servos.get(dxl_id)
         if servo is None or not servo.online:
             return                                     # nobody answers
+        if self.drop_next > 0:
+            self.drop_next -= 1
+            return
         servo.heard(now)
         if not crc_ok:
             self.crc_errors += 1
