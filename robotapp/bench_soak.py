@@ -79,8 +79,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--json", default=None, help="write the samples and the verdict here")
     args = ap.parse_args(argv)
 
+    # text speech: the soak measures the robot's memory and tick time, and --rego-s adds
+    # phrases at run time, which only the text path speaks
     run = SimRun(SimOptions(board=args.board, scenario=args.scenario, duration_s=args.minutes * 60,
-                            out_dir="/tmp/robotapp-soak", progress=False))
+                            out_dir="/tmp/robotapp-soak", progress=False, speech="text"))
     bounded = [] if args.full_sim_records else bound_sim_records(run)
     samples: list[dict] = []
     # process CPU time per tick besides the loop's wall-clock tick time: on a shared machine

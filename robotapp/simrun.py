@@ -41,6 +41,9 @@ FAULT_CAUSES = {
     "tts-fail": ("speech_out-",),
 }
 DEPTH_RANGE_M = (0.5, 4.0)
+# ground speed is scored where the true speed exceeds this: below seed 003's slowest (2.5 mm/s),
+# so its grid counts, while a robot at rest (a relative error of nothing) does not
+GROUND_SPEED_MIN_MPS = 0.002
 PERSON_MIN_PIXELS = 60          # a person smaller than this in the image is not expected to be detected
 
 
@@ -55,6 +58,7 @@ class SimOptions:
     video: bool = False
     faults: tuple[Fault, ...] = ()
     progress: bool = True
+    speech: str | None = None     # "text" or "recogniser": overrides the board's [speech_in] recognise
 
 
 # ---------------------------------------------------------------- bounded accumulators
@@ -345,7 +349,8 @@ class SimRun:
     def __init__(self, opts: SimOptions):
         self.opts = opts
         self.config = load_board(opts.board)
-        options = {"scenario": opts.scenario, "seed": opts.seed, "realtime": opts.realtime, "faults": tuple(opts.faults)}
+        options = {"scenario": opts.scenario, "seed": opts.seed, "realtime": opts.realtime, "faults": tuple(opts.faults),
+                   "speech": opts.speech}
         self.hal = build_hal(self.config.devices, self.config.path, options=options)
         self.world = self.hal.extras.get("world")
         if self.world is None:
@@ -416,7 +421,7 @@ class SimRun:
         self._last_gs_t_ns = gs.t_ns
         row = self.world.state_at(gs.t_ns - int(gs.latency_s * 1e9))
         v_true = float(row[8])
-        if abs(v_true) > 0.05:
+        if abs(v_true) > GROUND_SPEED_MIN_MPS:
             self.scores.gs_err.add(abs(gs.speed_mps - v_true) / abs(v_true))
 
     def _progress(self, robot) -> None:

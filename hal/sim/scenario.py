@@ -188,6 +188,33 @@ class Fault:
     kind: FaultKind = required()
     at_s: float = required(ge=0)
     duration_s: float = setting(2.0, gt=0)
+    slip_fraction: float = setting(0.5, gt=0, lt=1, doc="kind slip only: share of the wheel speed the ground loses")
+
+
+@dataclass(frozen=True)
+class Rig:
+    """The robot on a test carriage, as on seed 003's rig: the world moves it straight along
+    its heading at the scripted speed and ignores the drive's commands; the wheels roll on
+    the ground (faster than it while a slip is injected), so the encoders, the gyro and the
+    cameras see a motion known exactly. For measuring sensors and estimators at set speeds."""
+    speed_schedule: tuple[tuple[float, float], ...] = required(ge=0, doc="[t_s, forward m/s], linear between, held after")
+
+    def __post_init__(self):
+        times = [t for t, _ in self.speed_schedule]
+        if not times or times != sorted(times):
+            raise ValueError("speed_schedule: expected at least one [t_s, speed] pair, times rising")
+        if any(v > 3.0 for _, v in self.speed_schedule):
+            raise ValueError("speed_schedule: expected speeds of at most 3 m/s")
+
+    def speed_mps(self, t_s: float) -> float:
+        ts = [t for t, _ in self.speed_schedule]
+        vs = [v for _, v in self.speed_schedule]
+        if t_s <= ts[0]:
+            return vs[0]
+        for i in range(1, len(ts)):
+            if t_s < ts[i]:
+                return vs[i - 1] + (vs[i] - vs[i - 1]) * (t_s - ts[i - 1]) / (ts[i] - ts[i - 1])
+        return vs[-1]
 
 
 @dataclass(frozen=True)
@@ -229,6 +256,7 @@ class Scenario:
     ceiling: Ceiling | None = setting(None)
     light: Light = setting(Light())
     robot: RobotStart = setting(RobotStart())
+    rig: Rig | None = setting(None, doc="present: the robot rides a test carriage at scripted speeds")
     user: User = setting(User())
     walls: tuple[Wall, ...] = setting(())
     doorways: tuple[Doorway, ...] = setting(())

@@ -396,7 +396,9 @@ class SimSpeechIn:
         self.world = _world(ctx)
         self.clock = ctx.clock
         self.settings = settings
-        self.recognise = settings.recognise
+        # a run may override the board (robotapp sim --speech text|recogniser)
+        override = (ctx.options or {}).get("speech")
+        self.recognise = settings.recognise if override is None else override == "recogniser"
         self.latency_ns = int(settings.latency_ms * 1e6)
         self.phrases: list[Phrase] = []
         self.unmatched: list[dict] = []           # results that overlap no phrase (noise)

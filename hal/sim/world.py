@@ -32,6 +32,7 @@ class FaultWindow:
     start_ns: int
     end_ns: int
     announced: bool = False
+    slip_fraction: float = 0.5      # kind "slip": share of the wheel speed the ground loses
 
 
 class PersonPath:
@@ -115,7 +116,8 @@ class World:
         self._intruder_rng = np.random.default_rng([seed, 2])
         self._next_intruder_ns = (t0_ns + int(scenario.intruders.first_s * 1e9)) if scenario.intruders else None
         # faults and the script
-        self.faults = [FaultWindow(f.kind, t0_ns + int(f.at_s * 1e9), t0_ns + int((f.at_s + f.duration_s) * 1e9))
+        self.faults = [FaultWindow(f.kind, t0_ns + int(f.at_s * 1e9), t0_ns + int((f.at_s + f.duration_s) * 1e9),
+                                   slip_fraction=f.slip_fraction)
                        for f in tuple(scenario.faults) + tuple(extra_faults)]
         self.grip_windows = [(t0_ns + int(g.at_s * 1e9), t0_ns + int((g.at_s + g.duration_s) * 1e9))
                              for g in scenario.grip_releases]
@@ -227,7 +229,9 @@ class World:
         self.cmd = (float(left_rps), float(right_rps))
 
     def _slip(self) -> float:
-        return max(self.base_slip, 0.5 if self.fault_active("slip") else 0.0)
+        t = self.t_ns
+        injected = [f.slip_fraction for f in self.faults if f.kind == "slip" and f.start_ns <= t < f.end_ns]
+        return max([self.base_slip, *injected])
 
     def _step(self, dt_ns: int) -> None:
         dt = dt_ns / 1e9
@@ -248,6 +252,10 @@ class World:
         wr = self.wr + max(-amax, min(amax, (max(-lim, min(lim, target[1])) - self.wr) * k))
         r, tw = self.drive.wheel_radius_m, self.drive.track_width_m
         grip = 1.0 - self._slip()
+        if self.sc.rig is not None:
+            # on the carriage: the rig sets the motion, the wheels roll with the ground
+            v, om = self.sc.rig.speed_mps(self.t_s - dt / 2), 0.0
+            wl = wr = v / (r * grip)
         v = r * (wl + wr) / 2 * grip
         om = r * (wr - wl) / tw * grip
         yaw_mid = self.yaw + om * dt / 2
@@ -256,11 +264,13 @@ class World:
         nyaw = self.yaw + om * dt
         people = self._people_now()
         d_new, what = self._robot_clearance(nx, ny, nyaw, people)
+        blocked = False
         if d_new <= 0.0:
             d_old, _ = self._robot_clearance(self.x, self.y, self.yaw, people)
             if d_old > 0.0 or d_new < d_old:
                 # blocked: the body stops at the obstacle and the wheels stall against it
                 nx, ny, nyaw, v, om, wl, wr = self.x, self.y, self.yaw, 0.0, 0.0, 0.0, 0.0
+                blocked = True
             d_new = 0.0
         self._contact_update("robot", what, d_new, nx, ny)
         self.min_clearance_m = min(self.min_clearance_m, d_new)
@@ -268,6 +278,8 @@ class World:
         self.x, self.y, self.yaw = nx, ny, nyaw
         self.al += wl * dt
         self.ar += wr * dt
+        if self.sc.rig is not None and not blocked:
+            v = self.sc.rig.speed_mps(self.t_s)      # the truth at the step's end, not its middle
         self.wl, self.wr, self.v, self.om = wl, wr, v, om
         if self.sc.success is not None and self.reached_success_s is None and self.sc.success.contains(nx, ny):
             self.reached_success_s = self.t_s

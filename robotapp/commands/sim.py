@@ -18,6 +18,9 @@ def add_arguments(p) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:DURATION]",
                    help="inject a fault at T s for DURATION s (default 2); repeatable")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--speech", choices=("recogniser", "text"), default=None,
+                   help="the user's phrases through espeak-ng and the recogniser, or as text "
+                        "(default: the board's [speech_in] recognise)")
 
 
 def main(args) -> int:
@@ -29,7 +32,7 @@ def main(args) -> int:
         faults = tuple(parse_fault_arg(f) for f in args.fault)
         run = SimRun(SimOptions(board=args.board, scenario=args.scenario, duration_s=args.duration, seed=args.seed,
                                 out_dir=args.out, realtime=args.realtime, video=args.video, faults=faults,
-                                progress=not args.quiet))
+                                progress=not args.quiet, speech=args.speech))
     except ConfigError as exc:
         print(f"robotapp: {exc}", file=sys.stderr)
         return 2

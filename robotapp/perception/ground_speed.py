@@ -16,9 +16,13 @@ smooths that with a 3rd-order IIR low-pass filter. This module does the same, ge
   displacement since the key frame directly, so errors do not accumulate, and at 2.5 mm/s
   (about 0.1 px per frame at 250 mm) the displacement grows to several pixels before it is
   differenced.
-- The raw speed is the least-squares slope of the robot's position over a short sliding
-  window that grows until the positions span `slope_span_px` of image motion (capped at
-  `slope_max_s`). At walking speed that is two frames; at a crawl it is up to half a second.
+- The raw speed is the least-squares slope of the robot's position over a sliding window
+  that grows until the positions span `slope_span_px` of image motion (capped at
+  `slope_max_s`): a few frames at walking speed, up to 1.5 s at a crawl, where the
+  sub-pixel tracking bias (periodic in the image motion) needs pixels of travel to average
+  out. When the positions bend away from one line by more than `bend_gate_px`, the speed
+  changed inside the window and it is cut to after the bend, so a speed step costs the
+  time to see the bend, not the whole window.
 - The n windows are combined robustly: a consensus gate (RANSAC over 2-point rigid motions
   of the floor; 1-point translations when a gyro rate is given) throws out points that do
   not move with the floor (people, the robot's own parts, bad tracks), a second gate at 4x
@@ -50,23 +54,26 @@ from hal.settings import CameraSettings, camera_info
 @dataclass(frozen=True)
 class GroundSpeedConfig:
     window_px: int = setting(15, ge=3, le=61, doc="Lucas-Kanade window width, odd (seed 003: 15)")
-    n_windows: int = setting(60, ge=4, le=1000, doc="features tracked per key frame (seed 003: 20)")
+    n_windows: int = setting(150, ge=4, le=1000, doc="features tracked per key frame (seed 003: 20)")
     pyramid_levels: int = setting(3, ge=0, le=6, doc="LK pyramid levels above the full image")
     min_features: int = setting(8, ge=3, doc="fewer inliers than this: no measurement")
     feature_quality: float = setting(0.005, gt=0, lt=1, doc="Shi-Tomasi quality level")
-    min_feature_distance_px: float = setting(8.0, gt=0)
+    min_feature_distance_px: float = setting(6.0, gt=0)
     border_px: int = setting(12, ge=0, doc="features this close to the image edge are not used")
-    blur_sigma_px: float = setting(0.8, ge=0, le=5, doc="Gaussian pre-blur; damps the bias of bilinear interpolation on pixel-scale grain")
+    blur_sigma_px: float = setting(1.3, ge=0, le=5, doc="Gaussian pre-blur; damps the bias of bilinear interpolation on pixel-scale grain")
     min_image_std: float = setting(2.0, ge=0, doc="a frame flatter than this (grey levels) is not measured")
     fb_max_px: float = setting(0.3, gt=0, doc="forward-backward tracking error that rejects a point")
     gate_min_px: float = setting(0.05, gt=0, doc="smallest outlier gate, in image pixels")
     ransac_px: float = setting(0.3, gt=0, doc="consensus threshold of the first outlier gate, image px")
     max_residual_px: float = setting(0.5, gt=0, doc="inliers spread wider than this about the fit: no measurement")
     min_inlier_fraction: float = setting(0.3, gt=0, le=1, doc="fewer of the tracked points agreeing: no measurement")
+    gyro_key_max_s: float = setting(0.5, gt=0, doc="key frame older than this: the gyro's integrated yaw no longer seeds the outlier gate")
     rekey_px: float = setting(10.0, gt=0, doc="median image motion since the key frame that starts a new one")
     key_max_age_s: float = setting(3.0, gt=0, doc="a key frame older than this is replaced")
-    slope_span_px: float = setting(2.0, gt=0, doc="image motion the speed-fit window must span")
-    slope_max_s: float = setting(0.5, gt=0, doc="longest speed-fit window (bounds the lag at a crawl)")
+    slope_span_px: float = setting(8.0, gt=0, doc="image motion the speed-fit window must span")
+    slope_max_s: float = setting(1.5, gt=0, doc="longest speed-fit window (bounds the lag at a crawl)")
+    bend_gate_px: float = setting(0.08, gt=0, doc="a position this far (image px) off the window's line: "
+                                                  "the speed changed, the window is cut to after it")
     max_range_m: float = setting(2.5, gt=0, doc="floor farther than this from the camera is not used")
     cutoff_hz: float = setting(6.0, gt=0, doc="cutoff of the 3rd-order Butterworth low-pass")
     filter_order: int = setting(3, ge=1, le=8, doc="order of the low-pass (seed 003: 3)")
@@ -551,7 +558,11 @@ class GroundSpeedEstimator:
         g0 = self._key_floor[idx]
         wts = self._key_w[idx]
         mpp = self._key_mpp[idx]
-        phi_known = self._key_yaw_rad if have_yaw else None
+        # The gyro's yaw since the key frame carries its bias times the key's age (at a crawl
+        # a key lasts seconds): it seeds the outlier gate only while the key is young, and
+        # the fits take the rotation from the points, which measure it without drift.
+        young = (t_ns - self._key_t_ns) / 1e9 <= cfg.gyro_key_max_s
+        phi_known = self._key_yaw_rad if (have_yaw and young) else None
         # Gate 1: the floor motion most points agree with (RANSAC on 2-point rigid motions,
         # or 1-point translations when the gyro gives the rotation). A median would do for
         # pure translation, but turning spreads the points' displacements apart.
@@ -559,13 +570,13 @@ class GroundSpeedEstimator:
         if keep.sum() < cfg.min_features:
             return None
         # Gate 2: about a weighted rigid fit, at the robust spread of the inliers.
-        t_vec, phi, R = _rigid_fit(g1[keep], g0[keep], wts[keep], phi_known)
+        t_vec, phi, R = _rigid_fit(g1[keep], g0[keep], wts[keep], None)
         r = np.linalg.norm(g0 - (g1 @ R.T + t_vec), axis=1) / mpp
         scale = 1.4826 * float(np.median(r[keep]))
         keep = r < max(4.0 * scale, cfg.gate_min_px)
         if keep.sum() < cfg.min_features:
             return None
-        t_vec, phi, R = _rigid_fit(g1[keep], g0[keep], wts[keep], phi_known)
+        t_vec, phi, R = _rigid_fit(g1[keep], g0[keep], wts[keep], None)
         r = np.linalg.norm(g0[keep] - (g1[keep] @ R.T + t_vec), axis=1) / mpp[keep]
         # Points that agree by chance (sensor noise on a blank floor) agree loosely and few.
         if 1.4826 * float(np.median(r)) > cfg.max_residual_px or keep.sum() < cfg.min_inlier_fraction * len(idx):
@@ -590,10 +601,26 @@ class GroundSpeedEstimator:
         if t_new - h[j][0] > cfg.slope_max_s and j < len(h) - 2:
             j += 1
         arr = np.array([h[k] for k in range(j, len(h))])
-        t = arr[:, 0] - arr[:, 0].mean()
-        den = float((t * t).sum())
-        if den <= 0:
+        fit = _line_fit(arr)
+        # A change of speed inside the window bends the positions away from one line: keep
+        # only the part after it, or the slope would mix the old speed into the new for the
+        # whole window (a step's error would last the window, not the time to see the bend).
+        while fit is not None and len(arr) > 3 and fit[1] / mpp > cfg.bend_gate_px:
+            arr = arr[max(1, (len(arr) - 1) // 4):]
+            fit = _line_fit(arr)
+        if fit is None:
             return None
-        return np.array([(t * (arr[:, 1] - arr[:, 1].mean())).sum() / den,
-                         (t * (arr[:, 2] - arr[:, 2].mean())).sum() / den]), \
-            float(arr[-1, 0] - arr[0, 0]), len(arr)
+        return fit[0], float(arr[-1, 0] - arr[0, 0]), len(arr)
+
+
+def _line_fit(arr: np.ndarray):
+    """Least-squares velocity (2,) of positions (t_s, x_m, y_m) rows, and the largest
+    distance of a position from the fitted line, m."""
+    t = arr[:, 0] - arr[:, 0].mean()
+    den = float((t * t).sum())
+    if den <= 0:
+        return None
+    xy = arr[:, 1:3] - arr[:, 1:3].mean(axis=0)
+    v = (t[:, None] * xy).sum(axis=0) / den
+    resid = np.linalg.norm(xy - t[:, None] * v[None, :], axis=1)
+    return v, float(resid.max())

@@ -55,7 +55,7 @@ def sim_hal():
 
     def make(scenario: str, **options):
         config = load_board("boards/sim.toml")
-        hal = build_hal(config.devices, config.path, options={"scenario": scenario, **options})
+        hal = build_hal(config.devices, config.path, options={"scenario": scenario, "speech": "text", **options})
         opened.append(hal)
         return hal, hal.extras["world"], config
     yield make

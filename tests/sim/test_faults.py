@@ -65,7 +65,7 @@ def test_fault_is_detected_stopped_told_and_recovered(kind, tmp_path, scenario_f
         hall["speech"] = HALL["speech"] + [{"at_s": INJECT_S + 0.1, "text": "battery"}]
         duration_s = 1.8      # the simulated user waits for silence before speaking
     run = SimRun(SimOptions(scenario=scenario_file(hall), duration_s=RUN_S, out_dir=str(tmp_path),
-                            progress=False, faults=(parse_fault_arg(f"{kind}@{INJECT_S}:{duration_s}"),)))
+                            progress=False, speech="text", faults=(parse_fault_arg(f"{kind}@{INJECT_S}:{duration_s}"),)))
     report = run.run()                      # nothing crashed: the run came back with its report
     (fault,) = report["faults"]
     assert fault["detected_s"] is not None, f"{kind} not detected"
@@ -96,7 +96,7 @@ def test_wheel_slip_is_detected_announced_and_slows(tmp_path, scenario_file):
     """Seed 003 against the wheels: a slip (the ground moving at half the wheel speed) is seen
     within 0.5 s, said, and the speed is capped while it lasts; it needs no "go" to clear."""
     run = SimRun(SimOptions(scenario=scenario_file(HALL), duration_s=RUN_S, out_dir=str(tmp_path),
-                            progress=False, faults=(parse_fault_arg(f"slip@{INJECT_S}:{DURATION_S}"),)))
+                            progress=False, speech="text", faults=(parse_fault_arg(f"slip@{INJECT_S}:{DURATION_S}"),)))
     report = run.run()
     (fault,) = report["faults"]
     assert fault["detected_s"] is not None and fault["detected_s"] - INJECT_S <= 0.5 + 1e-3

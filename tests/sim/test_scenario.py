@@ -9,7 +9,7 @@ from hal.sim.scenario import load_scenario, parse_fault_arg, parse_scenario, shi
 from hal.sim.world import World
 
 SHIPPED = {"doorway", "open-space-person", "two-obstacles", "corridor", "curve-corridor", "crossing", "sidewalk",
-           "terrain"}
+           "terrain", "terrain-forward"}   # terrain-forward: the forward camera on the rig (issue 6)
 
 
 def test_the_eight_scenarios_ship_and_build():

@@ -46,6 +46,7 @@ def test_a_bad_scenario_exits_2_naming_the_key(tmp_path, capsys, scenario_file):
 
 
 def _run(scenario, tmp_path, duration, drive=None, **kw):
+    kw.setdefault("speech", "text")      # definitions, not recognition: phrases as text
     run = SimRun(SimOptions(scenario=scenario, duration_s=duration, out_dir=str(tmp_path), progress=False, **kw))
     if drive is not None:     # no avoidance: the test commands the robot
         run.app.robot.decide = lambda snap, a: MotionCommand(*drive, "test")
@@ -65,7 +66,8 @@ def test_scorecard_counts_a_collision_course(tmp_path, scenario_file):
 
 def test_scorecard_depth_error_against_truth(tmp_path, scenario_file):
     """A fake percept whose depths are the truth scaled by 1.1 scores a 10 % median error."""
-    run = SimRun(SimOptions(scenario=scenario_file(WALL_AHEAD), duration_s=1.5, out_dir=str(tmp_path), progress=False))
+    run = SimRun(SimOptions(scenario=scenario_file(WALL_AHEAD), duration_s=1.5, out_dir=str(tmp_path), progress=False,
+                            speech="text"))
     world = run.world
 
     class Percept:

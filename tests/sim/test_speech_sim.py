@@ -120,14 +120,6 @@ STOP_AT_S = 3.5
 FAULT = "asr-crash@4.8:0.5"     # the recogniser dies after the stop: told and felt, in order
 
 
-def _voice_board(tmp_path) -> str:
-    text = open("boards/sim.toml", encoding="utf-8").read()
-    assert "\nrecognise = false\n" in text
-    path = tmp_path / "sim-voice.toml"
-    path.write_text(text.replace("\nrecognise = false\n", "\nrecognise = true\n"))
-    return str(path)
-
-
 def assert_told_in_order(events):
     """Every announced stop and turn, and every fault, has its spoken message and its
     haptic pattern in the events: the pattern at the announcement, the message at it or
@@ -150,7 +142,7 @@ def assert_told_in_order(events):
 
 def test_stop_gives_zero_speed_on_the_first_tick_after_recognition(voice, tmp_path, scenario_file):
     scene = {**ROOM, "speech": [{"at_s": 0.5, "text": "go"}, {"at_s": STOP_AT_S, "text": "stop"}]}
-    run = SimRun(SimOptions(board=_voice_board(tmp_path), scenario=scenario_file(scene), duration_s=6.0,
+    run = SimRun(SimOptions(scenario=scenario_file(scene), duration_s=6.0, speech="recogniser",
                             out_dir=str(tmp_path / "out"), progress=False, faults=(parse_fault_arg(FAULT),)))
     report = run.run()
     speech = report["speech"]
