@@ -15,6 +15,7 @@ from robotapp.guidance.corridor import balance, grid_ttt
 from robotapp.guidance.free import FreeRoving
 from robotapp.guidance.kinematics import DriveLimiter
 from robotapp.guidance.pace import Pace
+from robotapp.guidance.sweep import BodySweep
 from robotapp.perception.egomotion import wrap_angle
 
 
@@ -32,9 +33,13 @@ class Guidance:
         self.drive = drive
         self.interaction = interaction
         half = drive.footprint_width_m / 2 + gc.clearance_margin_m
-        self.free = FreeRoving(gc, half, drive.footprint_length_m / 2)
+        self.free = FreeRoving(gc, half, drive.footprint_length_m / 2, drive.footprint_width_m / 2 + gc.tight_margin_m)
         self.pace = Pace(gc)
         self.limiter = DriveLimiter(gc, drive)
+        self.sweep = BodySweep(drive.footprint_length_m, drive.footprint_width_m,
+                               getattr(drive, "footprint_offset_m", 0.0), gc.sweep_margin_m, gc.sweep_horizon_s,
+                               math.radians(gc.sweep_min_turn_deg))
+        self._obstacles = np.zeros((0, 2))             # the newest percept's remembered obstacles, robot frame
         self.mode = gc.mode
         self.goal_heading_rad: float | None = None     # odometry frame
         self.target_heading_rad: float | None = None
@@ -43,6 +48,9 @@ class Guidance:
         self._blocked_since: int | None = None
         self._blocked_turned = False
         self._look_side: float | None = None           # the side the last look turned to
+        self._look_until_ns: int | None = None         # ... kept until then
+        self._now_ns = 0
+        self._pace_bound = False                       # last tick wanted the full pace (no obstacle, no turn)
         self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
         self._warned: dict[str, bool] = {}
         self._ttt = np.array([np.nan, np.nan, np.nan])
@@ -104,12 +112,19 @@ class Guidance:
         gc = self.gc
         dt = 1 / 30 if self._last_ns is None else max(1e-3, (now_ns - self._last_ns) / 1e9)
         self._last_ns = now_ns
+        self._now_ns = now_ns
+        self._obstacles = percept.memory_points if percept is not None else np.zeros((0, 2))
         heading = pose[2]
         if self.goal_heading_rad is None:
             self.goal_heading_rad = heading
         if self.target_heading_rad is None:
             self.target_heading_rad = heading
-        pace = self.pace.update(cane, dt, moving_at_pace=v_meas_mps >= 0.9 * self.pace.pace_mps)
+        # the pace rises while the robot walks at it, or ramps up to it as commanded (only the
+        # acceleration limit holds it back, which no push should be blamed on); not while an
+        # obstacle, a turn or a safety stop holds it back
+        ramping = (self._pace_bound and self.limiter.v_mps > 0.0 and v_meas_mps >= 0.9 * self.limiter.v_mps)
+        self._pace_bound = False
+        pace = self.pace.update(cane, dt, moving_at_pace=v_meas_mps >= 0.9 * self.pace.pace_mps or ramping)
         if pace <= 0.0:
             return self._out(0.0, 0.0, dt, "no grip")
         if percept is None:
@@ -120,7 +135,10 @@ class Guidance:
                 self._spin = False
                 self.target_heading_rad = self.goal_heading_rad
             else:
-                return self._out(0.0, math.copysign(gc.turn_rate_rps, goal_rel), dt, "turning on the spot")
+                omega = math.copysign(gc.turn_rate_rps, goal_rel)
+                if self.sweep.hits(self._obstacles, 0.0, omega) and not self.sweep.hits(self._obstacles, 0.0, -omega):
+                    omega = -omega            # the other way round: that way swings the body into something
+                return self._out(0.0, omega, dt, "turning on the spot")
         if self.mode == "free":
             self._warn_obstacles(percept, now_ns)
         prev_rel = wrap_angle(self.target_heading_rad - heading)
@@ -160,7 +178,7 @@ class Guidance:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False
-        if choice is None or choice.safe:
+        if (choice is None or choice.safe) and (self._look_until_ns is None or now_ns >= self._look_until_ns):
             self._look_side = None
         err = rel
         omega = gc.heading_gain_per_s * err + omega_extra
@@ -171,9 +189,14 @@ class Guidance:
         v = min(pace, room / gc.slow_ttc_s, math.sqrt(2 * gc.max_decel_mps2 * room),
                 math.sqrt(2 * gc.comfort_decel_mps2 * reach))
         self.last_limits = (pace, room, reach)
+        if choice is not None and choice.tight:
+            v = min(v, gc.tight_speed_mps)                        # a narrow way: slowly, so small errors stay small
         v *= max(0.3, math.cos(min(abs(err), math.pi / 2)))      # slow while turning hard
+        self._pace_bound = v >= 0.9 * pace                       # the user's pace is what limits it
         if v < gc.min_speed_mps:
             # keep moving slowly (flow needs motion to see) while there is room at all
+            # (creeping along a heading with no floor seen free is allowed where the view has
+            # texture: free.choose returns a clearance of 0 for a heading it has not looked along)
             v = gc.min_speed_mps if room >= gc.creep_room_m - 1e-9 else 0.0
         return self._out(v, omega, dt, reason)
 
@@ -202,7 +225,7 @@ class Guidance:
             side = "left" if turn > 0 else "right"
             self._say(f"turning {side}", PRIORITY_NAVIGATION, now_ns, f"turn-{side}")
             self._vibrate("turn", now_ns)
-            still_clear = self.free.clearance(percept.memory_points, prev_rel) >= self.free.safe_clearance_m() + 0.5
+            still_clear = self.free.open_m(percept, prev_rel) >= self.free.safe_clearance_m() + 0.5
             if gc.announce_lead_s > 0 and still_clear:
                 self._pending = (new_target, now_ns)
                 return prev_rel
@@ -218,28 +241,44 @@ class Guidance:
             self._say("no safe way. stopping", PRIORITY_SAFETY, now_ns, "no-way")
             self._vibrate("stop", now_ns)
         if not self._blocked_turned and (now_ns - self._blocked_since) / 1e9 >= gc.blocked_wait_s:
-            hist = percept.histogram()
-            ang = hist.column_angle_rad
-            left = hist.column_range_m[ang > 0].sum()
-            right = hist.column_range_m[ang < 0].sum()
+            left, right = self._openness(percept)
             side = 1.0 if left >= right else -1.0
-            if self._look_side is not None and abs(left - right) < 0.2 * max(left + right, 1e-6):
-                side = self._look_side                   # no clear preference: keep looking the same way
+            keep = self._look_until_ns is not None and now_ns < self._look_until_ns
+            if self._look_side is not None and (keep or abs(left - right) < 0.2 * max(left + right, 1e-6)):
+                # keep looking the same way: what it just turned from it has seen, and sweeping
+                # back and forth at a dead end finds nothing new
+                side = self._look_side
             off = wrap_angle(heading - self.goal_heading_rad) if self.goal_heading_rad is not None else 0.0
             if abs(off) > math.radians(gc.look_max_off_goal_deg):
                 side = -math.copysign(1.0, off)          # do not turn the user around: look back toward the goal
             self._look_side = side
+            self._look_until_ns = now_ns + int(gc.look_keep_s * 1e9)
             self.target_heading_rad = wrap_angle(heading + side * math.radians(gc.blocked_turn_deg))
             self._blocked_turned = True
             self._say("turning left to look" if side > 0 else "turning right to look", PRIORITY_NAVIGATION, now_ns, "look")
         if self._blocked_turned:
             err = wrap_angle(self.target_heading_rad - heading)
             if abs(err) > math.radians(5):
-                return self._out(0.0, math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err), dt,
-                                 "no safe way: turning to look")
+                omega = math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err)
+                if self.sweep.hits(self._obstacles, 0.0, omega) and not self.sweep.hits(self._obstacles, 0.0, -omega):
+                    # that way swings the body into something beside it: look the other way
+                    self._look_side = -math.copysign(1.0, err)
+                    self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))
+                    omega = -omega
+                return self._out(0.0, omega, dt, "no safe way: turning to look")
             self._blocked_since = now_ns          # turned; wait and look again
             self._blocked_turned = False
         return self._out(0.0, 0.0, dt, "no safe way")
+
+    def _openness(self, percept) -> tuple[float, float]:
+        """How open the left and the right are, over a fan wider than the view (the way round a
+        corner is beside the robot): along each heading, to the first remembered obstacle and
+        no further than the floor was seen free (a bare wall shows no obstacle, but hides the
+        floor behind it)."""
+        fan = np.radians(np.arange(10.0, 91.0, 10.0))
+        left = sum(self.free.open_m(percept, a) for a in fan)
+        right = sum(self.free.open_m(percept, -a) for a in fan)
+        return float(left), float(right)
 
     def _corridor(self, percept):
         gc = self.gc
@@ -265,6 +304,19 @@ class Guidance:
                        float(right_du.mean()) if right_du.size else 1.0, gc.wall_ttt_s)
 
     def _out(self, v: float, omega: float, dt: float, reason: str) -> Decision:
+        # the turn must not swing the body into what the camera saw and no longer sees
+        wanted = v != 0.0 or omega != 0.0
+        v, omega, limited = self.sweep.limit(self._obstacles, v, omega)
+        if limited and wanted and v == 0.0 and omega == 0.0:
+            # boxed in: neither the walk nor a turn on the spot is clear. Stand, and say so
+            self._say("no safe way. stopping", PRIORITY_SAFETY, self._now_ns, "no-way")
+            self._vibrate("stop", self._now_ns)
         v, omega = self.limiter.step(v, omega, dt)
+        if self.sweep.hits(self._obstacles, v, omega):      # the ramp still turns: stop the turn now
+            v, omega, _ = self.sweep.limit(self._obstacles, v, omega)
+            self.limiter.reset(v, omega)
+            limited = True
+        if limited:
+            reason = f"{reason} (turn held: body near an obstacle)"
         self.last_reason = reason
         return Decision(v, omega, reason)

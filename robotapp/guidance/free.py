@@ -10,15 +10,35 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float, front_m: float) -> float:
-    """How far ahead of the front the floor was seen free along a straight path at heading_rad."""
+def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float, front_m: float,
+                gap_m: float = np.inf, blind_m: float = 0.0, strips: int = 1) -> float:
+    """How far ahead of the front the floor was seen free along a straight path at heading_rad.
+    The path is cut into `strips` lanes side by side; each lane is free to its farthest floor
+    point, and the least lane wins: a bare wall across the path at a slant hides the floor
+    behind it in one lane before the other. The path also ends at the first stretch longer
+    than gap_m with no floor seen anywhere across it (the first blind_m beyond the front,
+    under the camera's view, excepted): a wall with floor remembered beyond it (seen earlier
+    through a door, from another place) leaves such a band. The gaps are taken across the
+    whole width, not per lane: a lane is about one memory cell wide, and floor texture
+    sparse enough to leave two cells empty in a row is common where nothing stands."""
     if len(free_points) == 0:
         return 0.0
     c, s = math.cos(heading_rad), math.sin(heading_rad)
-    along = free_points[:, 0] * c + free_points[:, 1] * s
+    along = free_points[:, 0] * c + free_points[:, 1] * s - front_m
     lat = -free_points[:, 0] * s + free_points[:, 1] * c
     on = (np.abs(lat) < half_width_m) & (along > 0)
-    return float(along[on].max() - front_m) if on.any() else 0.0
+    if not on.any():
+        return 0.0
+    lane = np.minimum(((lat[on] + half_width_m) / (2 * half_width_m) * strips).astype(int), strips - 1)
+    ahead = along[on]
+    farthest = np.full(strips, -np.inf)
+    np.maximum.at(farthest, lane, ahead)
+    if not np.isfinite(farthest).all():
+        return 0.0                         # a lane with no floor seen: that side is unknown
+    a = np.sort(ahead)
+    edges = np.concatenate([[min(blind_m, a[0])], a])
+    cut = np.nonzero(np.diff(edges) > gap_m)[0]
+    return float(min(farthest.min(), edges[cut[0]] if cut.size else np.inf))
 
 
 def clearance_m(points: np.ndarray, heading_rad: float, half_width_m: float, front_m: float,
@@ -36,6 +56,33 @@ def clearance_m(points: np.ndarray, heading_rad: float, half_width_m: float, fro
     return float(min(lookahead_m, along[hit].min() - front_m))
 
 
+def clearances_m(points: np.ndarray, headings_rad: np.ndarray, half_width_m: float, front_m: float,
+                 lookahead_m: float) -> np.ndarray:
+    """clearance_m for many headings at once."""
+    if len(points) == 0:
+        return np.full(headings_rad.shape, lookahead_m)
+    c, s = np.cos(headings_rad)[:, None], np.sin(headings_rad)[:, None]
+    along = points[None, :, 0] * c + points[None, :, 1] * s
+    lat = -points[None, :, 0] * s + points[None, :, 1] * c
+    ahead = np.where((np.abs(lat) < half_width_m) & (along > 0), along, np.inf)
+    return np.minimum(lookahead_m, ahead.min(axis=1) - front_m)
+
+
+def heading_grid(lo_rad: float, hi_rad: float, step_rad: float) -> np.ndarray:
+    """Headings from lo to hi (both included) no more than step apart; when the span holds
+    straight on, the grid is laid out from it, so straight on is among them."""
+    if lo_rad < 0 < hi_rad:
+        right = -np.arange(0.0, -lo_rad - 1e-9, step_rad)[::-1]
+        left = np.arange(step_rad, hi_rad - 1e-9, step_rad)
+        return np.concatenate([[lo_rad], right[right > lo_rad + 1e-9], left, [hi_rad]])
+    n = max(2, int(math.ceil((hi_rad - lo_rad) / step_rad - 1e-9)) + 1)
+    return np.linspace(lo_rad, hi_rad, n)
+
+
+def _section(sec_angles: np.ndarray, angle: float) -> int:
+    return int(np.argmin(np.abs(sec_angles - angle)))
+
+
 @dataclass
 class Choice:
     heading_rel_rad: float        # chosen avoidance angle, robot frame
@@ -45,6 +92,7 @@ class Choice:
     section: int | None
     sums_m: np.ndarray | None = None
     seen_m: float | None = None   # how far its floor was seen free (what the speed may use)
+    tight: bool = False           # passable only with the small margin beside the body: slowly
 
     @property
     def speed_clearance_m(self) -> float:
@@ -52,12 +100,13 @@ class Choice:
 
 
 class FreeRoving:
-    def __init__(self, gc, half_width_m: float, front_m: float):
+    def __init__(self, gc, half_width_m: float, front_m: float, tight_half_width_m: float | None = None):
         self.gc = gc
         self.half_width_m = half_width_m
+        self.tight_half_width_m = half_width_m if tight_half_width_m is None else min(half_width_m, tight_half_width_m)
         self.front_m = front_m
         self._filtered: np.ndarray | None = None
-        self._current: int | None = None
+        self._current: float | None = None      # the avoidance angle chosen last (robot frame)
 
     def reset(self) -> None:
         self._filtered = None
@@ -75,7 +124,29 @@ class FreeRoving:
             return None
         if len(free_points) == 0:
             return self.gc.unknown_clearance_m
-        return seen_free_m(free_points, heading_rel_rad, self.half_width_m, self.front_m) + self.gc.free_beyond_m
+        gc = self.gc
+        return seen_free_m(free_points, heading_rel_rad, self.tight_half_width_m, self.front_m, gc.free_gap_m,
+                           gc.free_blind_m, gc.free_lanes) + gc.free_beyond_m
+
+    def looked(self, percept, headings_rad: np.ndarray) -> np.ndarray:
+        """Which headings the camera sees texture along (flow vectors within half a heading
+        step plus the footprint's angular half width at 1 m): there, moving slowly teaches
+        depth. Without bearings (not measured), every heading counts as looked along."""
+        b = getattr(percept, "view_bearing_rad", None)
+        if b is None:
+            return np.ones(headings_rad.shape, bool)
+        if len(b) == 0:
+            return np.zeros(headings_rad.shape, bool)
+        half = math.atan(self.tight_half_width_m) + math.radians(self.gc.heading_step_deg) / 2
+        near = np.abs(np.asarray(b)[None, :] - headings_rad[:, None]) < half
+        return near.sum(axis=1) >= self.gc.look_min_vectors
+
+    def open_m(self, percept, heading_rel_rad: float) -> float:
+        """How far the robot may go along a heading: to the first obstacle, and no further
+        than its floor was seen free."""
+        clear = self.clearance(percept.memory_points, heading_rel_rad)
+        seen = self.seen(getattr(percept, "free_points", None), heading_rel_rad)
+        return clear if seen is None else min(clear, seen)
 
     def safe_clearance_m(self) -> float:
         return self.gc.stop_distance_m + 0.25
@@ -100,33 +171,64 @@ class FreeRoving:
             self._current = None
             return Choice(prev_rel_rad, clear_prev, True, False, None, None, seen_prev)
         hist = percept.histogram()
-        angles, sums = hist.sections(gc.sections)
+        sec_angles, sums = hist.sections(gc.sections)
         cols = hist.column_angle_rad.size / gc.sections
         depth_score = sums / (cols * hist.max_range_m)
         if self._filtered is None or self._filtered.shape != depth_score.shape:
             self._filtered = depth_score.copy()
         else:
             self._filtered += gc.score_alpha * (depth_score - self._filtered)
-        clear = np.array([self.clearance(pts, a) for a in angles])
+        # the sections score the ways (seed 000); the avoidance angle itself is searched on a
+        # finer grid: a doorway or a gap between two crates is passable along a few degrees only
+        angles = heading_grid(float(sec_angles[0]), float(sec_angles[-1]), math.radians(gc.heading_step_deg))
+        score = np.interp(angles, sec_angles, self._filtered)
+        clear = clearances_m(pts, angles, self.half_width_m, self.front_m, gc.lookahead_m)
+        tight = clearances_m(pts, angles, self.tight_half_width_m, self.front_m, gc.lookahead_m)
         seen = [self.seen(free, a) for a in angles]
         seen_arr = np.array([gc.lookahead_m if x is None else x for x in seen])
-        safe = clear >= self.safe_clearance_m()
+        # a way is safe when nothing was seen in it and its floor was seen free: a bare wall
+        # gives no vectors, and unknown is not free
+        floor_ok = seen_arr >= self.safe_clearance_m()
+        wide_ok = (clear >= self.safe_clearance_m()) & floor_ok
+        tight_ok = (tight >= self.safe_clearance_m()) & floor_ok    # passable with the small margin, slowly
         off_goal = np.abs((angles - goal_rel_rad + math.pi) % (2 * math.pi) - math.pi)
-        # a way nobody saw free scores as if blocked where its floor was last seen (it stays
-        # allowed: safety is the obstacle clearance)
-        score_clear = np.minimum(clear, seen_arr)
-        total = 0.5 * self._filtered + 0.5 * np.minimum(score_clear, gc.lookahead_m) / gc.lookahead_m - gc.goal_weight * off_goal
+
+        # the fine grid offers many near-equal ways where the view is open: any change of
+        # heading costs a little (the same for a small and a large one), so noise in the scores
+        # does not make the robot weave, and a real avoidance is not put off
+        off_now = np.abs((angles - prev_rel_rad + math.pi) % (2 * math.pi) - math.pi)
+        steer = gc.steer_cost * np.minimum(1.0, off_now / (2 * math.radians(gc.heading_step_deg)))
+
+        def total(c: np.ndarray, handicap: float) -> np.ndarray:
+            # a way nobody saw free scores as if blocked where its floor was last seen (it is
+            # not safe either: safe needs the floor seen free)
+            reach = np.minimum(np.minimum(c, seen_arr), gc.lookahead_m) / gc.lookahead_m
+            return (0.5 * score + 0.5 * reach - gc.goal_weight * off_goal - steer - handicap)
+
+        wide_total = np.where(wide_ok, total(clear, 0.0), -np.inf)
+        tight_total = np.where(tight_ok, total(tight, gc.tight_penalty), -np.inf)
+        tight_only = tight_total > wide_total          # a way the small margin makes much longer, or the only one
+        safe = wide_ok | tight_ok
+        use_clear = np.where(tight_only, tight, clear)
+        best_total = np.maximum(wide_total, tight_total)
         if not safe.any():
             # nothing comfortably clear: the most open way (the goal breaks ties), which the
-            # robot creeps along if there is room at all, or turns toward on the spot
+            # robot creeps along if there is room at all, or turns toward on the spot. Creeping
+            # is how it learns (flow needs motion to see), but only toward texture it sees
+            # (a bare wall is no texture) or floor it saw free.
             self._current = None
-            best = int(np.argmax(np.minimum(clear, gc.lookahead_m) + 0.2 * np.minimum(score_clear, gc.lookahead_m)
+            looked = self.looked(percept, angles) | (seen_arr > gc.free_beyond_m + 1e-9)
+            open_ = np.where(looked, tight, 0.0)
+            best = int(np.argmax(np.minimum(open_, gc.lookahead_m) + 0.2 * np.minimum(np.minimum(open_, seen_arr), gc.lookahead_m)
                                  - 0.05 * off_goal))
-            return Choice(float(angles[best]), float(clear[best]), False, True, best, sums, seen[best])
-        cand = np.where(safe, total, -np.inf)
+            return Choice(float(angles[best]), float(open_[best]), False, True, _section(sec_angles, angles[best]),
+                          sums, seen[best], True)
+        cand = best_total
         best = int(np.argmax(cand))
-        cur = self._current
-        if cur is not None and safe[cur] and cand[best] < cand[cur] + gc.switch_margin:
-            best = cur
-        self._current = best
-        return Choice(float(angles[best]), float(clear[best]), True, True, best, sums, seen[best])
+        if self._current is not None:
+            cur = int(np.argmin(np.abs(angles - self._current)))
+            if safe[cur] and cand[best] < cand[cur] + gc.switch_margin:
+                best = cur
+        self._current = float(angles[best])
+        return Choice(float(angles[best]), float(use_clear[best]), True, True, _section(sec_angles, angles[best]),
+                      sums, seen[best], bool(tight_only[best]))

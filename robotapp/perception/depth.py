@@ -57,6 +57,8 @@ class DepthResult:
     xy_robot_m: np.ndarray  # (n,2) robot-frame position at the newest frame
     foe: FoeEstimate
     speed_fwd_mps: float    # camera speed along its axis
+    radial_px: np.ndarray | None = None   # derotated flow along the radial direction (nan where undefined)
+    radial_info: np.ndarray | None = None  # share of the image structure along the radial direction (0..1)
 
 
 def derotate(cam: CameraModel, field: FlowField, R_c: np.ndarray):
@@ -231,6 +233,7 @@ class DepthStage:
         valid = np.zeros(n, bool)
         floor = np.zeros(n, bool)
         incons = np.zeros(n, bool)
+        radial, a = nan.copy(), nan.copy()
         weight = field.weight.copy()
         Tz = float(T_c[2])
         if foe.source != "none" and Tz > 1e-6 and n:
@@ -280,7 +283,15 @@ class DepthStage:
             with np.errstate(invalid="ignore"):
                 xy = cam.camera_to_robot(P1)[:, :2]
         tick("depth_ms")
-        obstacle = valid & ~floor & (height <= pc.max_obstacle_height_m)
+        # an obstacle needs a depth good to a few per cent. The gate on the least radial flow
+        # lets through the far points that noise lengthened (never those it shortened), and
+        # they land too near, in the robot's way: measured in the sim (doorway), a fifth of the
+        # obstacle points with less than 3 px of radial flow were 15 % or more too near.
+        sure = np.zeros(n, bool)
+        if n and foe.source != "none" and Tz > 1e-6:
+            with np.errstate(invalid="ignore"):
+                sure = radial * gain * pc.obstacle_max_rel_error >= pc.flow_noise_px
+        obstacle = valid & ~floor & (height <= pc.max_obstacle_height_m) & sure
         ux1, uy1 = field.x1, field.y1
         return DepthResult(n, ux1, uy1, du, dv, valid, np.where(valid, depth, np.nan), ttc, weight,
-                           floor, obstacle, incons, height, xy, foe, Tz / dt)
+                           floor, obstacle, incons, height, xy, foe, Tz / dt, radial, a)

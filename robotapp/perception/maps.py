@@ -11,6 +11,20 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def floor_in_view(cam, xy_robot_m: np.ndarray, margin: float = 0.05) -> np.ndarray:
+    """Which robot-frame floor points the camera sees (pinhole projection, the image shrunk
+    by `margin` of its size on every side so that lens distortion at the edges cannot make a
+    point count as seen that is not). An obstacle whose foot is out of view may still show
+    its top, but then it is kept rather than forgotten: the safe side."""
+    P_r = np.column_stack([xy_robot_m, np.zeros(len(xy_robot_m))])
+    P_c = (P_r - cam.mount_m) @ cam.R_rc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = cam.fx * P_c[:, 0] / P_c[:, 2] + cam.cx
+        v = cam.fy * P_c[:, 1] / P_c[:, 2] + cam.cy
+    mx, my = margin * cam.width, margin * cam.height
+    return (P_c[:, 2] > 1e-6) & (u >= mx) & (u < cam.width - mx) & (v >= my) & (v < cam.height - my)
+
+
 class ObstacleMemory:
     """Obstacle evidence in the odometry frame, in cells of `cell_m` (bounded: at most
     `capacity` cells, the oldest replaced first). Each cell keeps where its points lie, how
@@ -33,6 +47,7 @@ class ObstacleMemory:
         self.key = np.zeros(capacity, np.int64)
         self._slot: dict[int, int] = {}
         self._i = 0
+        self._last_expire_ns: int | None = None
 
     def clear(self) -> None:
         self.xy[:] = np.nan
@@ -70,17 +85,30 @@ class ObstacleMemory:
             self._slot[k] = j
 
     def expire(self, now_ns: int, pose: tuple[float, float, float], half_fov_rad: float,
-               view_range_m: float, fresh: bool, cam_x_m: float) -> None:
+               view_range_m: float, fresh: bool, cam_x_m: float, hold: str = "none",
+               view_fn=None) -> None:
+        """Forget what is too old. Without fresh depth (the robot stands or turns on the spot)
+        nothing can replace what it remembers, so `hold` stops the ageing of the cells out of
+        view ("out_of_view": what the robot passed is still there when it moves on) or of all
+        ("all": the floor does not move away); in view, people may. `view_fn` (robot-frame
+        points -> mask) narrows 'in view' to where the camera really looks: the floor just
+        ahead is below the image and cannot be renewed there, so it must not age as if seen."""
         idx = np.nonzero(np.isfinite(self.xy[:, 0]))[0]
+        last, self._last_expire_ns = self._last_expire_ns, now_ns
         if idx.size == 0:
             return
+        r = to_robot(self.xy[idx], pose)
+        bearing = np.arctan2(r[:, 1], r[:, 0] - cam_x_m)
+        in_view = (np.abs(bearing) < half_fov_rad * 0.9) & (r[:, 0] - cam_x_m > 0.3) & \
+                  (np.hypot(r[:, 0], r[:, 1]) < view_range_m)
+        if view_fn is not None:
+            in_view &= view_fn(r)
+        if hold != "none" and last is not None and now_ns > last:
+            keep = idx if hold == "all" else idx[~in_view]
+            self.t_ns[keep] += now_ns - last
         age = now_ns - self.t_ns[idx]
         dead = age > self.memory_ns
         if fresh:
-            r = to_robot(self.xy[idx], pose)
-            bearing = np.arctan2(r[:, 1], r[:, 0] - cam_x_m)
-            in_view = (np.abs(bearing) < half_fov_rad * 0.9) & (r[:, 0] - cam_x_m > 0.3) & \
-                      (np.hypot(r[:, 0], r[:, 1]) < view_range_m)
             dead |= in_view & (age > self.in_view_ns)
         if dead.any():
             gone = idx[dead]

@@ -53,6 +53,8 @@ class PerceptionConfig:
     foe_exclusion_range_m: float = setting(2.0, gt=0, doc="... would move less than this many flow-noise units")
     foe_soft_px: float = setting(30.0, ge=0, doc="weight d^2/(d^2+soft^2) of vectors near the FOE")
     min_radial_px: float = setting(1.5, ge=0, doc="least radial flow for a depth (its relative error is about flow noise over it)")
+    obstacle_max_rel_error: float = setting(0.08, gt=0, doc="largest relative depth error (flow noise over radial flow) of an "
+                                            "obstacle point: a far point that noise lengthened past min_radial_px lands too near")
     perp_tol_px: float = setting(0.8, gt=0, doc="largest flow across the radial direction ...")
     perp_tol_rel: float = setting(0.3, ge=0, doc="... plus this share of the radial flow")
     aperture_min: float = setting(0.3, ge=0, le=0.5, doc="least share of the image structure along a vector's radial direction (aperture problem)")
@@ -66,6 +68,8 @@ class PerceptionConfig:
     max_obstacle_height_m: float = setting(2.0, gt=0, doc="points higher than this cannot be hit")
     # obstacle memory, histogram, obstacle map
     memory_s: float = setting(4.0, gt=0, doc="an obstacle out of view is remembered this long")
+    free_memory_s: float = setting(10.0, gt=0, doc="floor seen free out of view is remembered this long (floors stay; "
+                                   "in view it is renewed or forgotten like obstacles)")
     memory_in_view_s: float = setting(0.8, gt=0, doc="... and in view, where fresh data replaces it")
     memory_points: int = setting(4000, ge=100, le=100_000, doc="cells of the obstacle memory")
     confirm_cell_m: float = setting(0.15, gt=0, doc="obstacle memory cell; temporal filter: a cell counts when ...")

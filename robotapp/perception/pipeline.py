@@ -14,7 +14,7 @@ from hal.settings import CameraSettings, DriveSettings
 from robotapp.perception.camera import CameraModel
 from robotapp.perception.depth import DepthResult, DepthStage, FoeEstimate, structure_tensor
 from robotapp.perception.egomotion import Egomotion
-from robotapp.perception.maps import (ObstacleMemory, SafetyHistogram, obstacle_map, safety_histogram,
+from robotapp.perception.maps import (ObstacleMemory, SafetyHistogram, floor_in_view, obstacle_map, safety_histogram,
                                       to_odom)
 from robotapp.perception.stopwatch import Stopwatch
 from robotapp.perception.trackers import make_tracker
@@ -48,6 +48,7 @@ class Percept:
     _hist: SafetyHistogram | None = None
     free_points: np.ndarray | None = None   # (F,2) robot frame: floor seen free (remembered); None: not measured
     view_vectors: int | None = None     # flow vectors in the middle half of the image (None: not measured)
+    view_bearing_rad: np.ndarray | None = None  # bearing of every flow vector (left positive): where the view has texture
 
     @property
     def n_vectors(self) -> int:
@@ -80,8 +81,11 @@ class Perception:
                                      pc.confirm_frames)
         # where the floor was seen: free space up to there (a bare wall shows no vectors, but
         # it hides the floor behind it)
-        self.free = ObstacleMemory(pc.memory_points, pc.memory_s, pc.memory_in_view_s, pc.confirm_cell_m, 1)
+        self.free = ObstacleMemory(pc.memory_points, pc.free_memory_s, pc.memory_in_view_s, pc.confirm_cell_m, 1)
         self.last: Percept | None = None
+
+    def _in_view(self, xy_robot_m: np.ndarray) -> np.ndarray:
+        return floor_in_view(self.cam, xy_robot_m)
 
     @classmethod
     def from_config(cls, config) -> "Perception":
@@ -106,14 +110,17 @@ class Perception:
         watch.lap("flow_ms")
         pose = self.ego.pose_at(frame.t_ns)
         if fld is None or fld.size == 0:
-            self.memory.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]))
+            self.memory.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]),
+                               "out_of_view", self._in_view)
             mem = self.memory.points_robot(pose)
             ang, prox = obstacle_map(mem, np.zeros(0), math.radians(pc.histogram_span_deg), math.radians(pc.om_bin_deg),
                                      math.radians(pc.om_margin_deg), pc.om_kp_m2, pc.om_unknown)
             p = Percept(frame.seq, frame.t_ns, self.flow_method, _empty(), _empty(), _empty(), _empty(),
                         np.zeros((0, 3)), _empty(), None, 0.0, False, np.zeros((0, 2)), mem, ang, prox, tm, pc)
             p.view_vectors = 0
-            self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]))
+            p.view_bearing_rad = np.zeros(0)
+            self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]), "all",
+                             self._in_view)
             p.free_points = self.free.points_robot(pose)
             self.last = p
             return p
@@ -131,8 +138,11 @@ class Perception:
             self.memory.add(to_odom(obst, pose), frame.t_ns)
             fl = res.floor & res.valid & np.isfinite(res.xy_robot_m[:, 0])
             self.free.add(to_odom(res.xy_robot_m[fl], pose), frame.t_ns)
-        self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]))
-        self.memory.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]))
+        # without fresh depth nothing replaces the memories: the floor keeps, and so does what is out of view
+        self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]),
+                         "none" if trust else "all", self._in_view)
+        self.memory.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]),
+                           "none" if trust else "out_of_view", self._in_view)
         mem = self.memory.points_robot(pose)
         seen = res.valid
         known = np.arctan2(res.xy_robot_m[seen, 1], res.xy_robot_m[seen, 0]) if trust else np.zeros(0)
@@ -146,6 +156,8 @@ class Perception:
                     (fld.x1 - fld.x0).astype(np.float32), (fld.y1 - fld.y0).astype(np.float32),
                     depth_points, res.ttc_s, res.foe, speed, trust, obst, mem, ang, prox, tm, pc, res)
         p.view_vectors = int(np.count_nonzero(np.abs(fld.x1 - cam.width / 2) < cam.width / 4))
+        ux1, _ = cam.undistort_px(fld.x1, fld.y1)
+        p.view_bearing_rad = np.arctan2(cam.cx - ux1, cam.fx)     # from the camera; its pitch barely changes it
         p.free_points = self.free.points_robot(pose)
         self.last = p
         return p

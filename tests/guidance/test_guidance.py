@@ -50,8 +50,9 @@ def run(g, p, ticks=30, v=0.8):
 
 
 def test_wall_ahead_on_the_left_turns_right():
-    # a wall across the left half of the way, 1.5 m ahead; the right is open
-    pts = [(1.5, y) for y in np.linspace(-0.05, 1.5, 40)]
+    # a wall across the left half of the way and a bit more, 1.5 m ahead; the right is open
+    # (the way round it is a turn of more than announce_min_deg, so it is announced)
+    pts = [(1.5, y) for y in np.linspace(-0.35, 1.5, 40)]
     ear = Ear()
     g = Guidance(GC, DRIVE, (320, 240), ear)
     d = run(g, percept(pts))
@@ -61,7 +62,7 @@ def test_wall_ahead_on_the_left_turns_right():
 
 
 def test_mirror_wall_on_the_right_turns_left():
-    pts = [(1.5, y) for y in np.linspace(-1.5, 0.05, 40)]
+    pts = [(1.5, y) for y in np.linspace(-1.5, 0.35, 40)]
     d = run(Guidance(GC, DRIVE, (320, 240)), percept(pts))
     assert d.omega_rps > 0.1
 
@@ -184,15 +185,113 @@ def test_unseen_way_ahead_is_not_free():
     assert d.v_mps == 0.0 and abs(d.omega_rps) > 0.1
 
 
+def floor(to_m, step_m=0.1, half_width_m=0.5):
+    """Floor points seen free from 0.5 m ahead to to_m, across the way."""
+    return np.array([(x, y) for x in np.arange(0.5, to_m + 1e-9, step_m)
+                     for y in np.arange(-half_width_m, half_width_m + 1e-9, step_m)])
+
+
 def test_speed_is_bounded_by_the_floor_seen_free():
     g1 = Guidance(GuideConfig(start_speed_mps=1.2), DRIVE, (320, 240))
     p = percept([])
-    p.free_points = np.array([(x, 0.0) for x in np.linspace(0.5, 1.0, 10)])   # floor seen free to 1 m only
+    p.free_points = floor(1.0)                           # floor seen free to 1 m only
     v_short = run(g1, p, ticks=90).v_mps
     g2 = Guidance(GuideConfig(start_speed_mps=1.2), DRIVE, (320, 240))
     p2 = percept([])
-    p2.free_points = np.array([(x, 0.0) for x in np.linspace(0.5, 4.0, 30)])
+    p2.free_points = floor(4.0)
     v_long = run(g2, p2, ticks=90).v_mps
     reach = 1.0 - DRIVE.footprint_length_m / 2 + GC.free_beyond_m - GC.stop_distance_m
     assert GC.min_speed_mps <= v_short < v_long
     assert v_short <= math.sqrt(2 * GC.comfort_decel_mps2 * reach) + 1e-6   # it could stop within what it saw
+
+
+def test_floor_seen_free_ends_where_a_slanted_bare_wall_hides_it():
+    # a bare wall (no vectors) crosses the way at a slant, 0.8 m ahead at the right edge of the
+    # path and 1.2 m at the left: the floor is seen up to it, not beyond, in every lane
+    pts = floor(3.0, 0.05)
+    wall_x = 1.0 + 0.4 * pts[:, 1] / 0.5                  # x of the wall at each lateral offset
+    pts = pts[pts[:, 0] < wall_x]
+    g = Guidance(GC, DRIVE, (320, 240))
+    seen = g.free.seen(pts, 0.0) - GC.free_beyond_m + DRIVE.footprint_length_m / 2
+    half = g.free.tight_half_width_m
+    nearest_wall_x = 1.0 - 0.4 * half / 0.5
+    lane_slant_m = 0.4 / 0.5 * (2 * half / GC.free_lanes)   # the wall's run across one lane
+    assert nearest_wall_x - 0.1 <= seen <= nearest_wall_x + lane_slant_m + 1e-9
+    # one lane with nothing seen: that side is unknown, the way is not seen free
+    half_pts = pts[pts[:, 1] > -0.05]
+    assert g.free.seen(half_pts, 0.0) == GC.free_beyond_m
+
+
+def test_an_off_centre_gap_is_found_and_passed_slowly():
+    # a wall across the way 1.5 m ahead with a 0.6 m gap centred 0.15 m to the left: no
+    # section of the histogram points through it and the body passes only with the small
+    # margin; the robot heads through it, slowly, and never calls the way blocked
+    gap_lo, gap_hi = 0.15 - 0.3, 0.15 + 0.3
+    pts = [(1.5, y) for y in np.linspace(-2.0, 2.0, 400) if not gap_lo < y < gap_hi]
+    p = percept(pts)
+    p.free_points = floor(3.0, 0.1, 0.6)
+    ear = Ear()
+    g = Guidance(GuideConfig(start_speed_mps=1.0), DRIVE, (320, 240), ear)
+    c = g.free.choose(p, 0.0, 0.0, 0.5)
+    assert c.safe and c.tight
+    assert abs(c.heading_rel_rad - math.atan2(0.15, 1.5)) <= math.radians(GC.heading_step_deg)
+    d = run(g, p, ticks=60, v=0.3)
+    assert 0 < d.v_mps <= GC.tight_speed_mps + 1e-9 and d.omega_rps > 0
+    assert not any("no safe way" in t for t in ear.said)
+
+
+def test_a_turn_does_not_swing_the_body_into_what_is_beside_it():
+    from robotapp.guidance.sweep import BodySweep
+    sweep = BodySweep(DRIVE.footprint_length_m, DRIVE.footprint_width_m, 0.0, GC.sweep_margin_m, GC.sweep_horizon_s,
+                      math.radians(GC.sweep_min_turn_deg))
+    beside = np.array([(0.15, -(DRIVE.footprint_width_m / 2 + 0.06))])   # just right of the front corner
+    assert sweep.hits(beside, 0.0, -0.8)               # spinning right swings the corner into it ...
+    assert sweep.hits(beside, 0.0, -0.1)               # ... slowly too: it goes on turning
+    assert not sweep.hits(beside, 0.0, 0.8)            # spinning left swings it away
+    assert not sweep.hits(beside, 0.6, 0.0)            # going straight passes it
+    v, w, limited = sweep.limit(beside, 0.3, -0.8)     # the turn is eased, the walk goes on
+    assert limited and v == 0.3 and -0.8 < w <= 0.0 and not sweep.hits(beside, v, w)
+    inside = np.array([(0.0, 0.0)])                    # under the body now: noise or a contact; no freeze
+    assert not sweep.hits(inside, 0.0, 0.8)
+    # in guidance: the user says "turn around" with a crate just right of the body; the robot
+    # turns around the other way, never swinging into the crate
+    g = Guidance(GC, DRIVE, (320, 240))
+    g.turn("around", 0.0)
+    p = percept([(0.15, -(DRIVE.footprint_width_m / 2 + 0.06))] * 3)
+    for k in range(30):
+        d = g.step(k * 33 * MS, p, (0.0, 0.0, 0.0), GRIP, 0.0)
+        assert d.omega_rps >= 0.0
+    assert d.omega_rps > 0.5 and d.v_mps == 0.0
+    # with crates on both sides it cannot turn at all: it holds and says why in its reason
+    g = Guidance(GC, DRIVE, (320, 240))
+    g.turn("around", 0.0)
+    side = DRIVE.footprint_width_m / 2 + 0.06
+    p = percept([(0.15, -side)] * 3 + [(0.15, side)] * 3)
+    reasons = [g.step(k * 33 * MS, p, (0.0, 0.0, 0.0), GRIP, 0.0) for k in range(30)]
+    assert all(abs(d.omega_rps) < 1e-9 for d in reasons) and "turn held" in reasons[-1].reason
+
+
+def test_a_held_turn_does_not_walk_on_into_what_the_turn_avoided():
+    # walking slowly and turning right, away from a wall ahead-left: the arc sweeps the front
+    # corner into the wall, and so does going straight on (as far ahead as the turn was
+    # checked). The robot stops its walk and turns on the spot; it never walks on straight.
+    from robotapp.guidance.sweep import BodySweep
+    sweep = BodySweep(DRIVE.footprint_length_m, DRIVE.footprint_width_m, 0.0, GC.sweep_margin_m, GC.sweep_horizon_s,
+                      math.radians(GC.sweep_min_turn_deg))
+    front = DRIVE.footprint_length_m / 2
+    wall_ahead = np.array([(front + GC.sweep_margin_m + 0.22, y) for y in np.linspace(-0.1, 0.6, 30)])
+    assert sweep.hits(wall_ahead, 0.26, -0.3)
+    assert not sweep.hits(wall_ahead, 0.26, 0.0)          # the straight walk's own short look misses it
+    v, w, limited = sweep.limit(wall_ahead, 0.26, -0.3)
+    assert limited and v == 0.0 and w == -0.3
+    assert not sweep.hits(wall_ahead, v, w)
+    # boxed in as well on the spot: it stands, and guidance says so
+    boxed = np.concatenate([wall_ahead, [(0.15, -(DRIVE.footprint_width_m / 2 + 0.06))] * 3,
+                            [(0.15, DRIVE.footprint_width_m / 2 + 0.06)] * 3])
+    assert sweep.limit(boxed, 0.26, -0.3) == (0.0, 0.0, True)
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    g._obstacles = boxed
+    d = g._out(0.26, -0.3, 1 / 30, "free")
+    assert d.v_mps == 0.0 and d.omega_rps == 0.0 and "turn held" in d.reason
+    assert any("no safe way" in t for t in ear.said) and "stop" in ear.buzz

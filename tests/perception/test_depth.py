@@ -57,11 +57,30 @@ def test_floor_points_are_floor_and_the_wall_is_an_obstacle():
     cam = camera()
     pts = np.concatenate([floor_points((0.8, 4), (-1.5, 1.5), 200), wall_points(3.0, (-1.5, 1.5), (0.2, 1.5), 200)])
     f, Z, R, T = flow_of(cam, pts, 0.1, 0.0, 0.0, dt_s=0.1, noise_px=0.05)
-    r = DepthStage(cam, PC).run(f, R, T, True)
+    pc = dataclasses.replace(PC, flow_noise_px=0.05)      # the flow noise this synthetic flow has
+    r = DepthStage(cam, pc).run(f, R, T, True)
     low, high = r.valid & (r.height_m < 0.05), r.valid & (r.height_m > 0.2)
     assert low.sum() > 100 and high.sum() > 100
     assert r.floor[low].mean() > 0.95 and not r.obstacle[r.floor].any()
     assert r.obstacle[high].mean() > 0.9
+
+
+def test_a_far_wall_that_noise_brings_near_is_no_obstacle():
+    # a wall 3 m ahead, a 5 cm baseline, flow noise 0.25 px: many vectors pass the least radial
+    # flow for a depth because noise lengthened them, and those look far too near; an obstacle
+    # point needs a radial flow that its noise cannot fake
+    cam = camera()
+    valid_near = obstacles = obstacles_near = 0
+    for seed in range(1, 6):
+        pts = wall_points(3.0, (-3.0, 3.0), (0.2, 2.0), 3000, seed=seed)
+        f, Z, R, T = flow_of(cam, pts, 0.05, 0.0, 0.0, noise_px=0.25, seed=seed)
+        r = DepthStage(cam, PC).run(f, R, T, True)
+        near = r.valid & (r.depth_m < 0.75 * Z)
+        valid_near += int(near.sum())
+        obstacles += int(r.obstacle.sum())
+        obstacles_near += int((r.obstacle & near).sum())
+    assert valid_near >= 30                 # the trap is real: noise made them a quarter too near
+    assert obstacles >= 30 and obstacles_near <= 2
 
 
 def test_speed_floor_and_near_foe_vectors():
@@ -175,3 +194,29 @@ def test_obstacle_memory_needs_two_frames_and_forgets():
     assert len(pts) == 1 and abs(pts[0, 0] - 2.0) < 0.05
     mem.expire(2_000_000_000, pose, 0.5, 8.0, False, 0.1)          # out of view for longer than memory_s
     assert len(mem.points_robot(pose, confirmed=False)) == 0
+
+
+def test_a_thin_pole_ahead_at_creep_speed_is_seen_in_time_to_stop():
+    # the obstacle gate wants a radial flow noise cannot fake; at creep speed the flow of a
+    # thin pole in the robot's way (near the FOE) is small, so it is seen late. It must still
+    # be seen, frame after frame (the memory confirms a cell over two frames), before the
+    # robot is closer than it needs to stop there: the stop distance and the creep room ahead
+    # of the front, the braking, and the frames of confirmation.
+    from hal.settings import DriveSettings
+    from robotapp.guidance.params import GuideConfig
+    gc, drive, cam = GuideConfig(), DriveSettings(), camera()
+    v = gc.min_speed_mps
+    baseline_s = PC.track_frames / 30
+    stop_x = (drive.footprint_length_m / 2 + gc.stop_distance_m + gc.creep_room_m + v * v / (2 * gc.max_decel_mps2)
+              + v * PC.confirm_frames * baseline_s)
+    x = stop_x + 0.05                        # a little before it must have stopped
+    for y in (0.0, 0.1):                     # straight ahead, and a little off it
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            a = rng.uniform(-1.2, 1.2, 300) + math.pi          # the face toward the robot, 3 cm radius
+            pole = np.stack([x + 0.03 * np.cos(a), y + 0.03 * np.sin(a), rng.uniform(0.05, 1.5, 300)], axis=1)
+            f, Z, R, T = flow_of(cam, pole, v * baseline_s, 0.0, 0.0, dt_s=baseline_s, noise_px=PC.flow_noise_px, seed=seed)
+            r = DepthStage(cam, PC).run(f, R, T, True)
+            assert r.obstacle.sum() >= 5, (y, seed, int(r.obstacle.sum()))
+            near = r.xy_robot_m[r.obstacle]
+            assert np.all(near[:, 0] < x + 0.3)              # where it is (noise does not throw it far)

@@ -67,8 +67,6 @@ def test_corridor_at_the_users_pace(tmp_path_factory):
     assert (u["cane_upper_s"] + u["cane_lower_s"]) / guiding < 0.10
 
 
-@pytest.mark.xfail(reason="integration: the moving-people yield (issue 6) reports people crossing where there "
-                          "are none and holds the robot; without it the robot walks 2.6 m in these 12 s", strict=False)
 def test_doorway_moves_on(tmp_path_factory):
     r = report("doorway", STATIC["doorway"], tmp_path_factory)
     assert r["outcome"]["distance_m"] >= 2.5
@@ -85,7 +83,8 @@ def test_people_are_given_room(scenario, tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="doorway success not reached yet (see the issue 5 report)", strict=False)
+@pytest.mark.xfail(reason="issue 5: the room is reached (24.1 s, seed 0) but the robot then touches the room's "
+                          "bare south-east wall at 27.2 s: a bare wall along the body's edge is not seen", strict=False)
 def test_doorway_reaches_the_room(tmp_path_factory):
     r = report("doorway", 40, tmp_path_factory)
     assert r["outcome"]["collisions"] == 0

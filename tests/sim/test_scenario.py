@@ -9,11 +9,13 @@ from hal.sim.scenario import load_scenario, parse_fault_arg, parse_scenario, shi
 from hal.sim.world import World
 
 SHIPPED = {"doorway", "open-space-person", "two-obstacles", "corridor", "curve-corridor", "crossing", "sidewalk",
-           "terrain", "terrain-forward"}   # terrain-forward: the forward camera on the rig (issue 6)
+           "terrain", "terrain-forward",   # terrain-forward: the forward camera on the rig (issue 6)
+           "side-door", "crate-gap"}        # layouts of the project's own, unlike the papers' (issue 5)
 
 
 def test_the_eight_scenarios_ship_and_build():
-    # the eight of the issue, plus the soak benchmark's hall (which has no goal: it never ends)
+    # the eight of the issue and the project's own, plus the soak benchmark's hall (which has
+    # no goal: it never ends)
     assert set(shipped()) == SHIPPED | {"soak-hall"}
     for name in shipped():
         sc = load_scenario(name)

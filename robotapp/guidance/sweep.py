@@ -1,0 +1,78 @@
+"""The body's sweep: does a motion (v, omega) held for a short horizon bring the robot's
+footprint onto a remembered obstacle? The heading choice looks ahead along straight paths
+only; a turn also swings the body's corners sideways and back, where the camera no longer
+sees but the obstacle memory still knows (a crate passed on the right, a door jamb)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class BodySweep:
+    def __init__(self, length_m: float, width_m: float, offset_m: float, margin_m: float, horizon_s: float,
+                 min_turn_rad: float = 0.35, steps: int = 8):
+        self.half_length_m = length_m / 2
+        self.half_width_m = width_m / 2
+        self.offset_m = offset_m          # footprint centre ahead of the axle
+        self.margin_m = margin_m
+        self.horizon_s = horizon_s
+        self.min_turn_rad = min_turn_rad      # a slow turn is checked this far round: it goes on turning
+        self.steps = steps
+
+    def _inside(self, points: np.ndarray, x: float, y: float, yaw: float, grow_m: float) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        cx, cy = x + c * self.offset_m, y + s * self.offset_m
+        dx, dy = points[:, 0] - cx, points[:, 1] - cy
+        along = c * dx + s * dy
+        lat = -s * dx + c * dy
+        return (np.abs(along) < self.half_length_m + grow_m) & (np.abs(lat) < self.half_width_m + grow_m)
+
+    def horizon(self, omega_rps: float) -> float:
+        """How far ahead a motion is checked: a slow turn goes on turning, so it is checked
+        at least min_turn_rad round (within four horizons)."""
+        if abs(omega_rps) > 1e-6:
+            return min(max(self.horizon_s, self.min_turn_rad / abs(omega_rps)), 4 * self.horizon_s)
+        return self.horizon_s
+
+    def hits(self, points: np.ndarray, v_mps: float, omega_rps: float, horizon_s: float | None = None) -> bool:
+        """True when the footprint (grown by the margin) would cover an obstacle point at some
+        pose of the arc within the horizon (by default the motion's own). Points already
+        under the grown footprint now are left out: they are noise or a contact the robot
+        cannot undo by not moving, and must not freeze it."""
+        if len(points) == 0 or (v_mps == 0.0 and omega_rps == 0.0):
+            return False
+        horizon = self.horizon(omega_rps) if horizon_s is None else horizon_s
+        reach = self.half_length_m + self.offset_m + abs(v_mps) * horizon + self.margin_m + self.half_width_m
+        near = points[np.hypot(points[:, 0], points[:, 1]) < reach]
+        if len(near) == 0:
+            return False
+        near = near[~self._inside(near, 0.0, 0.0, 0.0, self.margin_m)]
+        if len(near) == 0:
+            return False
+        for k in range(1, self.steps + 1):
+            t = horizon * k / self.steps
+            yaw = omega_rps * t
+            if abs(omega_rps) > 1e-6:
+                r = v_mps / omega_rps
+                x, y = r * math.sin(yaw), r * (1 - math.cos(yaw))
+            else:
+                x, y = v_mps * t, 0.0
+            if self._inside(near, x, y, yaw, self.margin_m).any():
+                return True
+        return False
+
+    def limit(self, points: np.ndarray, v_mps: float, omega_rps: float) -> tuple[float, float, bool]:
+        """The commanded motion if its sweep is clear; else the same motion with less turn
+        (down to none), else none. Returns (v, omega, limited). Every fallback is checked at
+        least as far ahead as the commanded motion was: a shorter look for the straight walk
+        would favour it, and walk the robot into the wall the turn was avoiding."""
+        if not self.hits(points, v_mps, omega_rps):
+            return v_mps, omega_rps, False
+        horizon = self.horizon(omega_rps)
+        for k in (0.5, 0.25, 0.0):
+            if not self.hits(points, v_mps, omega_rps * k, max(horizon, self.horizon(omega_rps * k))):
+                return v_mps, omega_rps * k, True
+        if omega_rps != 0.0 and not self.hits(points, 0.0, omega_rps):
+            return 0.0, omega_rps, True           # the way ahead is taken; turning on the spot is clear
+        return 0.0, 0.0, True
