@@ -31,7 +31,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from hal.errors import DeviceBadData, DeviceDisconnected, DeviceError, DeviceTimeout
+from hal.errors import DeviceBadData, DeviceDisconnected, DeviceTimeout
 from hal.interfaces import BatterySample, EncoderSample, GpsFix, GyroSample
 from hal.schema import setting
 from hal.settings import BatterySettings, DriveSettings, GpsSettings, GyroSettings

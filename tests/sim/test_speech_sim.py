@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from hal.board import BuildContext
-from hal.errors import ConfigError, DeviceError
+from hal.errors import ConfigError
 from hal.sim.devices import SimClock, SimClockSettings
 from hal.sim.speech import SimSpeechIn, SimSpeechInSettings
 from hal.sim.scenario import parse_fault_arg
