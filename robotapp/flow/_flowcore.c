@@ -385,7 +385,6 @@ static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int
             *dv += (int32_t)(sv < -MAX_STEP_Q8 ? -MAX_STEP_Q8 : (sv > MAX_STEP_Q8 ? MAX_STEP_Q8 : sv));
         }
     }
-    (void)wn;
     ro->det = det; ro->trace = a11 + a22; ro->resid = resid;
 }
 
