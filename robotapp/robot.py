@@ -201,7 +201,7 @@ class GuideRobot:
                 self.wants_guiding = True
                 if cleared:
                     self.emit("cleared", causes=cleared)
-                ia.vibrate("ack", now)
+                ia.vibrate("ack", now, again=True)
                 ia.say("going", PRIORITY_NAVIGATION, now, key="user-go")
             elif name in ("stop", "wait"):
                 self.wants_guiding = False
@@ -255,7 +255,7 @@ class GuideRobot:
                 self.stop_reason = cause.text
                 ia.stop_reason = cause.text
                 ia.say(cause.text + ". say go when ready", PRIORITY_SAFETY, now, key=cause.code, urgent=True)
-                ia.vibrate("fault", now)
+                ia.vibrate("fault", now, again=True)
             elif cause.verdict >= Verdict.STOP:
                 self.stop_reason = cause.text
                 # the supervisor's stop takes effect this tick: no lead is possible

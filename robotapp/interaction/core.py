@@ -107,6 +107,7 @@ class Interaction:
         self.last_message = ""
         self._pattern = None
         self._pattern_start_ns = 0
+        self._last_pattern_ns: dict[str, int] = {}
         self._level = 0.0
         self._proximity_m: float | None = None
         self._pulse_phase_ns = 0
@@ -188,7 +189,7 @@ class Interaction:
             return lead
         text = _TURN_WORDS.get(direction, f"turning {direction}")
         self.say(text, PRIORITY_NAVIGATION, now_ns, key=f"turn-{direction}", not_after_ns=at_ns)
-        self.vibrate("turn", now_ns)
+        self.vibrate("turn", now_ns, again=True)
         self.emit("announce", what=f"turn {direction}", lead_ms=round(lead / 1e6, 1))
         return lead
 
@@ -197,7 +198,7 @@ class Interaction:
         (safety priority) and give the long buzz. Returns the lead in ns."""
         self.stop_reason = reason
         self.say(f"stopping, {reason}", PRIORITY_SAFETY, now_ns, key=f"stop-{reason}")
-        self.vibrate("stop", now_ns)
+        self.vibrate("stop", now_ns, again=True)
         lead = at_ns - now_ns
         self.emit("announce", what="stop", reason=reason, lead_ms=round(lead / 1e6, 1))
         return lead
@@ -250,10 +251,19 @@ class Interaction:
             text += f". GPS {abs(g.lat_deg):.4f} {ns}, {abs(g.lon_deg):.4f} {ew}"
         return text
 
-    def vibrate(self, name: str, now_ns: int) -> None:
+    def vibrate(self, name: str, now_ns: int, again: bool = False) -> bool:
+        """Play pattern `name`. Like a message, the same pattern is not started again within
+        repeat_interval_s of its last start unless `again` (a new stop, a fault): a caller that
+        asks every tick while a state lasts must not turn one long buzz into a constant one.
+        Returns whether it plays."""
+        last = self._last_pattern_ns.get(name)
+        if not again and last is not None and now_ns - last < self.config.repeat_interval_s * 1e9:
+            return False
+        self._last_pattern_ns[name] = now_ns
         self._pattern = PATTERNS[name]
         self._pattern_start_ns = now_ns
         self.emit("haptic", pattern=name)
+        return True
 
     def step(self, now_ns: int, background_level: float = 0.0) -> None:
         """Advance speech and the haptic pattern by one tick."""

@@ -189,3 +189,21 @@ def test_odometry_distance_and_heading():
     assert odo.heading_rad == pytest.approx(3.141592653589793 / 2)
     assert "turned 90 degrees left" in odo.describe()
     assert "2.0 metres" in odo.describe()
+
+
+def test_a_pattern_asked_for_every_tick_is_one_buzz_not_a_constant_one(rig):
+    """A state that lasts (boxed in, waiting) may ask for its pattern on every tick: the
+    motor must still go quiet between buzzes, and the events say it once."""
+    for _ in range(60):                                   # 2 s of ticks, each asking again
+        rig.ia.vibrate("stop", rig.t)
+        step(rig, 33)
+    levels = rig.hal.haptic.levels.values()
+    assert levels[0] > 0 and 0.0 in levels                # buzzed, then went quiet
+    assert [f["pattern"] for k, f in rig.events if k == "haptic"] == ["stop"]
+    # a new stop (announce_stop) or a fault is felt again at once
+    rig.ia.announce_stop("obstacle ahead", rig.t, rig.t)
+    rig.ia.vibrate("fault", rig.t, again=True)
+    rig.ia.vibrate("fault", rig.t, again=True)
+    assert [f["pattern"] for k, f in rig.events if k == "haptic"] == ["stop", "stop", "fault", "fault"]
+    step(rig, 4100)                                        # after the repeat interval it plays again
+    assert rig.ia.vibrate("stop", rig.t)
