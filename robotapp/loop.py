@@ -4,7 +4,8 @@ Deadlines are next = start + k * period on the HAL clock (never `sleep(period)`,
 drifts). A tick that ends past the next deadline is an overrun: it is counted and the
 missed deadlines are skipped, so the loop never runs a burst of late ticks to catch up.
 Tick durations are measured with a wall clock even when the HAL clock is virtual (the sim
-runs faster than real time, but a tick still costs real CPU).
+runs faster than real time, but a tick still costs real CPU), and with the loop thread's CPU
+clock: on a shared machine the difference is the time the tick waited for a core.
 """
 from __future__ import annotations
 
@@ -29,6 +30,8 @@ class LoopReport:
     tick_ms_p99: float | None
     tick_ms_max: float | None
     jitter_ms_p99: float | None
+    tick_ms_cpu_median: float | None = None     # the loop thread's CPU time per tick
+    tick_ms_cpu_p99: float | None = None
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -38,7 +41,8 @@ class LoopReport:
             return "n/a" if v is None else f"{v:.2f} ms"
         return (f"loop: {self.rate_hz:g} Hz, {self.ticks} ticks, {self.overruns} overruns "
                 f"({self.skipped_ticks} ticks skipped), tick p50 {ms(self.tick_ms_median)}, "
-                f"p99 {ms(self.tick_ms_p99)}, jitter p99 {ms(self.jitter_ms_p99)}")
+                f"p99 {ms(self.tick_ms_p99)} (cpu p50 {ms(self.tick_ms_cpu_median)}, p99 {ms(self.tick_ms_cpu_p99)}), "
+                f"jitter p99 {ms(self.jitter_ms_p99)}")
 
 
 class StopFlag:
@@ -72,7 +76,7 @@ class FixedRateLoop:
     def __init__(self, clock, rate_hz: float, tick: Callable[[int], None], *,
                  stop: StopFlag | None = None, watchdog_kick: Callable[[], None] | None = None,
                  stats_window: int = 4096, wall_ns: Callable[[], int] = time.perf_counter_ns,
-                 measure_jitter: bool = True):
+                 measure_jitter: bool = True, cpu_ns: Callable[[], int] = time.thread_time_ns):
         if rate_hz <= 0:
             raise ValueError("rate_hz must be positive")
         self.clock = clock
@@ -82,12 +86,17 @@ class FixedRateLoop:
         self.stop = stop or StopFlag()
         self.watchdog_kick = watchdog_kick
         self.wall_ns = wall_ns
+        self.cpu_ns = cpu_ns
         self.measure_jitter = measure_jitter
         self.ticks = 0
         self.overruns = 0
         self.skipped_ticks = 0
         self.tick_ms = RingStats(stats_window)
         self.jitter_ms = RingStats(stats_window)
+        self.tick_cpu_ms = RingStats(stats_window)
+        # Called after every tick, outside its measured duration: watchers of the robot (the
+        # sim's scorecard), not part of its work. They still spend the period's wall time.
+        self.observers: list[Callable[[], None]] = []
 
     def run(self, max_ticks: int | None = None) -> LoopReport:
         """Run until the stop flag is set or max_ticks ticks have run. Exceptions from a tick
@@ -98,10 +107,13 @@ class FixedRateLoop:
             start_clock = self.clock.now_ns()
             if self.measure_jitter:
                 self.jitter_ms.add((start_clock - next_ns) / 1e6)
-            t0 = self.wall_ns()
+            t0, c0 = self.wall_ns(), self.cpu_ns()
             self.tick(start_clock)
             self.tick_ms.add((self.wall_ns() - t0) / 1e6)
+            self.tick_cpu_ms.add((self.cpu_ns() - c0) / 1e6)
             self.ticks += 1
+            for fn in self.observers:
+                fn()
             if self.watchdog_kick is not None:
                 self.watchdog_kick()
             next_ns += self.period_ns
@@ -120,4 +132,5 @@ class FixedRateLoop:
             rate_hz=self.rate_hz, ticks=self.ticks, overruns=self.overruns, skipped_ticks=self.skipped_ticks,
             tick_ms_median=self.tick_ms.percentile(50), tick_ms_p99=self.tick_ms.percentile(99),
             tick_ms_max=self.tick_ms.max if self.tick_ms.count else None,
-            jitter_ms_p99=self.jitter_ms.percentile(99) if self.measure_jitter else None)
+            jitter_ms_p99=self.jitter_ms.percentile(99) if self.measure_jitter else None,
+            tick_ms_cpu_median=self.tick_cpu_ms.percentile(50), tick_ms_cpu_p99=self.tick_cpu_ms.percentile(99))

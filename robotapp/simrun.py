@@ -361,7 +361,8 @@ class SimRun:
         self.duration_s = opts.duration_s if opts.duration_s is not None else sc.duration_s
         self.out = Path(opts.out_dir or f"sim-out/{sc.name}")
         self.app = App(self.hal, self.config, measure_jitter=opts.realtime)
-        self.app.after_tick.append(self._after_tick)
+        # the scorecard watches the robot after each tick: its cost is the sim's, not the tick's
+        self.app.loop.observers.append(lambda: self._after_tick(self.app.robot))
         self.scores = _Scores()
         self._last_percept_seq = None
         self._last_video_seq = None
@@ -523,6 +524,9 @@ class SimRun:
                 "overruns": lr.overruns if lr else None,
                 "tick_ms_median": lr.tick_ms_median if lr else None, "tick_ms_p99": lr.tick_ms_p99 if lr else None,
                 "jitter_ms_p99": lr.jitter_ms_p99 if (lr and self.opts.realtime) else None,
+                # the loop thread's CPU time per tick: tick_ms less the time it waited for a core
+                "tick_ms_cpu_median": lr.tick_ms_cpu_median if lr else None,
+                "tick_ms_cpu_p99": lr.tick_ms_cpu_p99 if lr else None,
             },
             "perception": {
                 "flow_backend": s.flow_backend,
@@ -608,7 +612,8 @@ def summary(report: dict) -> str:
              f"  outcome: {o['collisions']} collisions, min clearance {o['min_clearance_m']} m, "
              f"success {o['success']}, distance {o['distance_m']:.2f} m, mean speed {o['mean_speed_mps']} m/s",
              f"  loop: {l['ticks']} ticks at {l['rate_hz']:g} Hz, {l['overruns']} overruns, tick p50 "
-             f"{l['tick_ms_median'] or 0:.2f} ms, p99 {l['tick_ms_p99'] or 0:.2f} ms",
+             f"{l['tick_ms_median'] or 0:.2f} ms, p99 {l['tick_ms_p99'] or 0:.2f} ms (cpu p50 "
+             f"{l.get('tick_ms_cpu_median') or 0:.2f} ms, p99 {l.get('tick_ms_cpu_p99') or 0:.2f} ms)",
              f"  perception: depth error median {report['perception']['depth_rel_error_median']}, "
              f"flow points median {report['perception']['flow_points_median']}",
              f"  user: {u['speed_mps_mean']} m/s, cane upper {u['cane_upper_s']} s, lower {u['cane_lower_s']} s, "

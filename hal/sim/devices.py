@@ -206,6 +206,15 @@ class SimCamera(_Periodic):
         # Like a real camera's capture thread, frames are made as time passes, not when the
         # loop asks: rendering costs the sim, never the robot's tick.
         self._captured: tuple[int, np.ndarray, np.ndarray | None, FrameTruth] | None = None
+        # Paced to the wall clock, the frames are rendered in a child process (another core,
+        # another interpreter), as a real camera captures on its own hardware; a frame not
+        # finished by the tick that wants it is camera latency (hal/sim/render_proc.py).
+        self._worker = None
+        self._worker_error: DeviceError | None = None
+        self._pending: dict[int, tuple] = {}     # frame index -> (pose, prev_pose, person_shift) asked of the worker
+        if getattr(ctx.clock, "realtime", False):
+            from hal.sim.render_proc import RenderProcess
+            self._worker = RenderProcess(self.renderer, self.right, role=role)
         ctx.clock.on_advance(self._capture)
 
     def _frame_index(self, now_ns: int) -> int:
@@ -213,8 +222,64 @@ class SimCamera(_Periodic):
 
     def _capture(self, now_ns: int) -> None:
         idx = self._frame_index(now_ns)
-        if idx >= 0 and (self._captured is None or self._captured[0] != idx):
+        if idx < 0:
+            return
+        if self._worker is not None:
+            try:
+                self._request(idx)
+            except DeviceError as exc:     # raised where the robot reads the camera, not in the clock
+                self._worker_error = exc
+            return
+        if self._captured is None or self._captured[0] != idx:
             self._captured = (idx, *self.render_at(self.world.t0_ns + idx * self.period_ns, idx))
+
+    def _scene_at(self, t_ns: int):
+        """The robot's pose, its pose a frame earlier, the people and each person's motion
+        since the previous frame, at t_ns: what a render and its truth need."""
+        w = self.world
+        t_prev = t_ns - self.period_ns
+        now_pos, prev_pos = w.person_positions(t_ns), w.person_positions(t_prev)
+        shift = {pid: (float(p[0] - prev_pos[pid][0]), float(p[1] - prev_pos[pid][1]))
+                 for pid, p in now_pos.items() if pid in prev_pos}
+        return w.pose_at(t_ns), w.pose_at(t_prev), w.people_for_render(t_ns), shift
+
+    def _request(self, idx: int) -> None:
+        """Ask the render process for frame idx (once)."""
+        delivered = self._frame.seq if self._frame is not None else -1
+        if idx <= delivered or self._worker.requested(idx):
+            return
+        pose, prev_pose, people, shift = self._scene_at(self.world.t0_ns + idx * self.period_ns)
+        if self._worker.submit(idx, pose, people):
+            self._pending[idx] = (pose, prev_pose, shift)
+        for k in [k for k in self._pending if k <= delivered]:
+            del self._pending[k]
+
+    def _from_worker(self, idx: int):
+        """The newest frame the render process finished at or before idx that was not yet
+        delivered: (seq, t_cap, gray, right, truth), or None."""
+        if self._worker_error is not None:
+            raise self._worker_error
+        try:
+            self._request(idx)
+            key = self._worker.newest_done(idx)
+            delivered = self._frame.seq if self._frame is not None else -1
+            if key is None or key <= delivered:
+                self._worker.drop(delivered)
+                return None
+            arrays = self._worker.take(key)
+        except DeviceError as exc:
+            self._worker_error = exc
+            raise
+        pose, prev_pose, shift = self._pending.pop(key)
+        t_cap = self.world.t0_ns + key * self.period_ns
+        truth = FrameTruth(key, t_cap, pose, prev_pose, arrays["depth"], arrays["obj"], shift, self.renderer)
+        return key, t_cap, arrays["gray"], arrays.get("right"), truth
+
+    def close(self) -> None:
+        super().close()
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
 
     @property
     def info(self) -> CameraInfo:
@@ -225,16 +290,10 @@ class SimCamera(_Periodic):
 
     def render_at(self, t_ns: int, seq: int = -1) -> tuple[np.ndarray, np.ndarray | None, FrameTruth]:
         """Render the world as this camera sees it at t_ns (the truth is kept by seq)."""
-        w = self.world
-        pose = w.pose_at(t_ns)
-        t_prev = t_ns - self.period_ns
-        people = w.people_for_render(t_ns)
+        pose, prev_pose, people, shift = self._scene_at(t_ns)
         gray, depth, obj = self.renderer.render(pose, people)
         right = self.right.render(pose, people)[0] if self.right is not None else None
-        now_pos, prev_pos = w.person_positions(t_ns), w.person_positions(t_prev)
-        shift = {pid: (float(p[0] - prev_pos[pid][0]), float(p[1] - prev_pos[pid][1]))
-                 for pid, p in now_pos.items() if pid in prev_pos}
-        truth = FrameTruth(seq, t_ns, pose, w.pose_at(t_prev), depth, obj, shift, self.renderer)
+        truth = FrameTruth(seq, t_ns, pose, prev_pose, depth, obj, shift, self.renderer)
         return gray, right, truth
 
     def latest(self) -> Frame | None:
@@ -261,7 +320,12 @@ class SimCamera(_Periodic):
             blank = np.zeros((self._info.height, self._info.width), np.uint8)
             self._frame = Frame(t_cap, idx, blank, right_gray=blank if self.right else None)
             return self._frame
-        if self._captured is not None and self._captured[0] == idx:
+        if self._worker is not None:
+            got = self._from_worker(idx)
+            if got is None:
+                return self._frame            # the newest frame is still being made: latency
+            idx, t_cap, gray, right, truth = got
+        elif self._captured is not None and self._captured[0] == idx:
             _, gray, right, truth = self._captured
         else:
             gray, right, truth = self.render_at(t_cap, idx)
