@@ -20,9 +20,12 @@ smooths that with a 3rd-order IIR low-pass filter. This module does the same, ge
   that grows until the positions span `slope_span_px` of image motion (capped at
   `slope_max_s`): a few frames at walking speed, up to 1.5 s at a crawl, where the
   sub-pixel tracking bias (periodic in the image motion) needs pixels of travel to average
-  out. When the positions bend away from one line by more than `bend_gate_px`, the speed
-  changed inside the window and it is cut to after the bend, so a speed step costs the
-  time to see the bend, not the whole window.
+  out. A change of speed bends the position track: each frame the window is tested for the
+  one break that explains the positions better than a line does (two lines joined at the
+  break, against the position noise measured from the track's own second differences; a
+  chi-squared test). From a break on, the speed is the slope of the positions after it,
+  and the low-pass restarts there: seed 003's filter is for steady state, and its memory of
+  the old speed would otherwise outlast the step.
 - The n windows are combined robustly: a consensus gate (RANSAC over 2-point rigid motions
   of the floor; 1-point translations when a gyro rate is given) throws out points that do
   not move with the floor (people, the robot's own parts, bad tracks), a second gate at 4x
@@ -31,7 +34,10 @@ smooths that with a 3rd-order IIR low-pass filter. This module does the same, ge
   agreeing inliers (sensor noise on a blank floor) give no measurement at all.
 - The 3rd-order Butterworth low-pass (scipy.signal.butter, cutoff `cutoff_hz`, default 6 Hz
   at 30 fps: about 50 ms of delay) runs per sample as a difference equation. The encoder speed passes through an
-  identical filter, so the slip ratio compares signals with the same lag.
+  identical filter, so the slip ratio compares signals with the same lag. The time each raw
+  speed stands for (the middle of its fit window) goes through the same filter too: the
+  output is the same weighted mean of those times as of the speeds, so the stated latency
+  is right through steps, restarts and windows of any length.
 
 Conventions: robot frame REP 103 (x forward, y left). A camera pitched down by 90 degrees
 has the top of its image towards the front of the robot and image x to the robot's right:
@@ -72,8 +78,9 @@ class GroundSpeedConfig:
     key_max_age_s: float = setting(3.0, gt=0, doc="a key frame older than this is replaced")
     slope_span_px: float = setting(8.0, gt=0, doc="image motion the speed-fit window must span")
     slope_max_s: float = setting(1.5, gt=0, doc="longest speed-fit window (bounds the lag at a crawl)")
-    bend_gate_px: float = setting(0.08, gt=0, doc="a position this far (image px) off the window's line: "
-                                                  "the speed changed, the window is cut to after it")
+    change_chi2: float = setting(30.0, gt=0, doc="a bend in the position track that explains this much more of it than "
+                                                 "one line (chi-squared, 2 dof): the speed changed there")
+    position_noise_min_px: float = setting(0.004, gt=0, doc="floor of the position noise the change test assumes, image px")
     max_range_m: float = setting(2.5, gt=0, doc="floor farther than this from the camera is not used")
     cutoff_hz: float = setting(6.0, gt=0, doc="cutoff of the 3rd-order Butterworth low-pass")
     filter_order: int = setting(3, ge=1, le=8, doc="order of the low-pass (seed 003: 3)")
@@ -320,6 +327,8 @@ class GroundSpeedEstimator:
         b, a = butterworth_lowpass(cfg.filter_order, cfg.cutoff_hz, self.fps)
         self.filter = IIRFilter(b, a, channels=2)
         self.encoder_filter = IIRFilter(b, a, channels=1)
+        self.time_filter = IIRFilter(b, a, channels=1)     # the times the raw speeds stand for
+        self._tau_ref_s = 0.0
         self._lk_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-4)
         self.last: GroundSpeed | None = None
         self.frames_seen = 0
@@ -344,13 +353,18 @@ class GroundSpeedEstimator:
         self._enc_hist: collections.deque = collections.deque(maxlen=256)   # encoder speed per entry
         self._prev_t_ns: int | None = None
         self._v_pred = None            # last raw velocity (2,), for the LK initial guess
+        self._break_t: float | None = None   # time (s) of the newest detected change of speed
         self._phi_pred = 0.0           # last fitted rotation since the key, for the same
         self._gain, self._offset = 1.0, 0.0
 
-    def reset(self) -> None:
-        self._reset_track()
+    def _reset_filters(self) -> None:
         self.filter.reset()
         self.encoder_filter.reset()
+        self.time_filter.reset()
+
+    def reset(self) -> None:
+        self._reset_track()
+        self._reset_filters()
         self._slip_count = 0
         self.last = None
 
@@ -390,7 +404,10 @@ class GroundSpeedEstimator:
         fit = self._slope(float(np.median(self._key_mpp)))
         if fit is None:
             return None
-        v_key, window_s, n_win = fit
+        v_key, t_mid_s, n_win, changed = fit
+        if changed:
+            # A new speed: the filters restart from it instead of easing out of the old one.
+            self._reset_filters()
         # The slope is in the key frame's axes; turn it into the current robot axes.
         c, s = math.cos(phi), math.sin(phi)
         v_raw = np.array([c * v_key[0] + s * v_key[1], -s * v_key[0] + c * v_key[1]])
@@ -398,6 +415,7 @@ class GroundSpeedEstimator:
         self._phi_pred = phi
         self._last_ok_ns = t_ns
         v_f = self.filter.step(v_raw)
+        latency_s = self._filtered_latency(t_ns / 1e9, t_mid_s)
         enc_f = ratio = None
         slipping = False
         if enc_ok:
@@ -416,7 +434,7 @@ class GroundSpeedEstimator:
         self.last = GroundSpeed(t_ns=t_ns, speed_mps=float(v_f[0]), lateral_mps=float(v_f[1]),
                                 raw_speed_mps=float(v_raw[0]), raw_lateral_mps=float(v_raw[1]),
                                 n_features=n_in, quality=float(quality), residual_px=float(resid_px),
-                                latency_s=self.filter.group_delay_samples / self.fps + window_s / 2,
+                                latency_s=latency_s,
                                 encoder_speed_mps=enc_f, slip_ratio=ratio, slipping=slipping)
         # A new key frame once the points have moved far (or grown old): re-express the
         # position history in the new key's axes so the slope window runs on unbroken.
@@ -436,8 +454,7 @@ class GroundSpeedEstimator:
     def _no_measurement(self, t_ns: int) -> None:
         self.frames_rejected += 1
         if self._last_ok_ns is not None and (t_ns - self._last_ok_ns) / 1e9 > self.config.reset_after_s:
-            self.filter.reset()
-            self.encoder_filter.reset()
+            self._reset_filters()
             self._slip_count = 0
             self._v_pred = None
             self._last_ok_ns = None
@@ -584,9 +601,19 @@ class GroundSpeedEstimator:
         motion_px = np.linalg.norm(p1f[idx] - self._key_pts.reshape(-1, 2)[idx], axis=1)
         return t_vec, phi, int(keep.sum()), len(idx), 1.4826 * float(np.median(r)), float(np.median(motion_px))
 
-    def _slope(self, mpp: float) -> np.ndarray | None:
-        """Least-squares velocity over the newest positions, the window grown until it spans
-        slope_span_px of image motion or slope_max_s of time."""
+    def _filtered_latency(self, t_s: float, t_mid_s: float) -> float:
+        """How far the filtered speed lags t_s: the raw speeds' stand-for times through the
+        same filter (relative to the first since the filter restarted, to keep them small)."""
+        if not self.time_filter.primed:
+            self._tau_ref_s = t_mid_s
+        tau = float(self.time_filter.step(t_mid_s - self._tau_ref_s)[0]) + self._tau_ref_s
+        return max(0.0, t_s - tau)
+
+    def _slope(self, mpp: float):
+        """The velocity (2,) in the key frame's axes from the newest positions, the time it
+        stands for (s), how many positions went into it, and whether a new change of speed
+        was found. The window grows back until it spans slope_span_px of image motion or
+        slope_max_s, never past the last change of speed."""
         cfg = self.config
         h = self._hist
         if len(h) < 2:
@@ -601,16 +628,67 @@ class GroundSpeedEstimator:
         if t_new - h[j][0] > cfg.slope_max_s and j < len(h) - 2:
             j += 1
         arr = np.array([h[k] for k in range(j, len(h))])
+        changed = False
+        sigma_m = max(_position_noise(arr), cfg.position_noise_min_px * mpp)
+        # A new break is looked for after the last one: since it, the null is one line.
+        k0 = 0 if self._break_t is None else int(np.searchsorted(arr[:, 0], self._break_t - 1e-9))
+        k = _change_point(arr[k0:], sigma_m, cfg.change_chi2)
+        if k is not None:
+            self._break_t = float(arr[k0 + k, 0])
+            changed = True
+        if self._break_t is not None:
+            # From the break on only: a line joined to the old segment would be pinned by
+            # positions that are not on a line when the speed changed smoothly (a ramp).
+            arr = arr[int(np.searchsorted(arr[:, 0], self._break_t - 1e-9)):]
         fit = _line_fit(arr)
-        # A change of speed inside the window bends the positions away from one line: keep
-        # only the part after it, or the slope would mix the old speed into the new for the
-        # whole window (a step's error would last the window, not the time to see the bend).
-        while fit is not None and len(arr) > 3 and fit[1] / mpp > cfg.bend_gate_px:
-            arr = arr[max(1, (len(arr) - 1) // 4):]
-            fit = _line_fit(arr)
         if fit is None:
             return None
-        return fit[0], float(arr[-1, 0] - arr[0, 0]), len(arr)
+        return fit[0], 0.5 * (arr[0, 0] + arr[-1, 0]), len(arr), changed
+
+
+def _position_noise(arr: np.ndarray) -> float:
+    """Robust standard deviation (m) of white noise on the positions, from their second
+    differences (a steady speed has none; a change of speed spoils only one or two of them)."""
+    if len(arr) < 5:
+        return 0.0
+    t, p = arr[:, 0], arr[:, 1:3]
+    dt = np.diff(t)
+    # Second differences, zero on a line however the frames are spaced (a dropped frame);
+    # white noise sigma gives them a variance of sigma^2 (1 + (1 + r)^2 + r^2), 6 sigma^2 evenly.
+    r = dt[1:] / dt[:-1]
+    d2 = p[2:] - p[1:-1] - (p[1:-1] - p[:-2]) * r[:, None]
+    scale = np.sqrt(1 + (1 + r) ** 2 + r ** 2)
+    return float(1.4826 * np.median(np.abs(d2 / scale[:, None])))
+
+
+def _change_point(arr: np.ndarray, sigma_m: float, chi2: float) -> int | None:
+    """Index of the break that best explains the positions as two lines joined there rather
+    than one, when it explains chi2 (in units of the noise variance) more; else None. A break
+    has at least two positions on either side."""
+    n = len(arr)
+    if n < 5 or sigma_m <= 0:
+        return None
+    t = arr[:, 0] - arr[-1, 0]
+    p = arr[:, 1:3] - arr[-1, 1:3]
+    ks = np.arange(2, n - 2)
+    if not len(ks):
+        return None
+    rss1 = _rss(np.column_stack((np.ones(n), t))[None], p)[0]
+    tk = t[ks][:, None]
+    A = np.stack((np.ones((len(ks), n)), np.minimum(t[None] - tk, 0.0), np.maximum(t[None] - tk, 0.0)), axis=2)
+    rss2 = _rss(A, p)
+    gain = (rss1 - rss2) / sigma_m ** 2
+    i = int(np.argmax(gain))
+    return int(ks[i]) if gain[i] > chi2 else None
+
+
+def _rss(A: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Residual sum of squares of the least-squares fits p ~ A_k c (A: (K, n, m), p: (n, 2))."""
+    AtA = np.einsum("kni,knj->kij", A, A)
+    Atp = np.einsum("kni,nd->kid", A, p)
+    c = np.linalg.solve(AtA + 1e-18 * np.eye(A.shape[2]), Atp)
+    r = p[None] - np.einsum("kni,kid->knd", A, c)
+    return np.einsum("knd,knd->k", r, r)
 
 
 def _line_fit(arr: np.ndarray):

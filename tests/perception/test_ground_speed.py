@@ -245,3 +245,51 @@ def test_bad_settings_are_refused():
     up = CameraSettings(width=320, height=240, fps=FPS, pitch_down_deg=-30.0, mount_height_m=0.45)
     with pytest.raises(ValueError):
         GroundSpeedEstimator(up, role="forward")
+
+
+# ------------------------------------------------------------------ changes of speed
+
+def _track(v_of_t, sigma_m, n=40, fps=FPS, seed=0, drop=()):
+    rng = np.random.default_rng(seed)
+    t = np.array([i / fps for i in range(n) if i not in drop])
+    x = np.cumsum(np.r_[0.0, [v_of_t(a) for a in t[1:]] * np.diff(t)])
+    return np.column_stack((t, x + rng.normal(0, sigma_m, len(t)), rng.normal(0, sigma_m, len(t))))
+
+
+def test_position_noise_is_measured_from_the_track_whatever_its_speed_and_gaps():
+    from robotapp.perception.ground_speed import _position_noise
+    arr = _track(lambda t: 0.02, 1e-5, n=200, drop=(50, 51, 120))
+    assert _position_noise(arr) == pytest.approx(1e-5, rel=0.15)
+    # one change of speed spoils a second difference or two, not the estimate
+    arr = _track(lambda t: 0.02 if t < 3 else 0.05, 1e-5, n=200)
+    assert _position_noise(arr) == pytest.approx(1e-5, rel=0.15)
+
+
+def test_a_change_of_speed_is_found_where_it_happened_and_a_steady_track_has_none():
+    from robotapp.perception.ground_speed import _change_point
+    sigma = 2e-5
+    steady = [_change_point(_track(lambda t: 0.0025, sigma, seed=s), sigma, 30.0) for s in range(20)]
+    assert steady.count(None) >= 19
+    arr = _track(lambda t: 0.0025 if t < 0.8 else 0.0068, sigma, n=30, seed=3)
+    k = _change_point(arr, sigma, 30.0)
+    assert k is not None and abs(arr[k, 0] - 0.8) <= 2 / FPS
+
+
+def test_a_speed_step_restarts_the_fit_and_the_stated_latency_stays_after_it(sand_renderer):
+    # 2.5 -> 6.8 mm/s (seed 003's two slowest speeds) at frame 45: within 0.3 s the estimate
+    # is the new speed, and the time it says it stands for is after the step.
+    est = GroundSpeedEstimator(DOWN, role="ground")
+    v1, v2, step = 2.5e-3, 6.8e-3, 45
+    y, out = 0.0, []
+    for i in range(90):
+        out.append(est.update(frame(i, sand_renderer.render(0.0, y))))
+        y += px_per_frame(v1 if i + 1 < step else v2)
+    t_step = (step - 1) / FPS
+    late = [g for i, g in enumerate(out) if g is not None and i >= step + 9]
+    assert len(late) >= 30
+    v = np.array([g.speed_mps for g in late])
+    assert np.max(np.abs(v - v2)) / v2 < 0.03
+    assert all(g.t_ns / 1e9 - g.latency_s >= t_step - 1 / FPS for g in late)
+    # before it, a second into the run at 0.09 px per frame: the mean is right
+    before = np.array([g.speed_mps for g in out[30:step] if g is not None])
+    assert abs(before.mean() - v1) / v1 < 0.03

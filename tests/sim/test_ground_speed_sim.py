@@ -84,8 +84,6 @@ def _forward_board(tmp_path) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 6: 0.0066 measured in session 2 (target 0.005); the error "
-                   "sits at 2.5 and 6.8 mm/s in the half second after each speed change")
 def test_terrain_ground_camera_on_seed_003s_grid(tmp_path):
     r = SimRun(SimOptions(scenario="terrain", out_dir=str(tmp_path), progress=False)).run()
     gs = r["ground_speed"]
@@ -94,8 +92,8 @@ def test_terrain_ground_camera_on_seed_003s_grid(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 6: 0.0146 measured in session 2 (target 0.01), and the "
-                   "20 % slip seen after 1.0 s (target 0.5 s)")
+@pytest.mark.xfail(strict=False, reason="issue 6: speed error 0.0084 now (target 0.01, met), but the 20 % slip "
+                   "is seen after 0.6 s (target 0.5 s): robotapp/safety.py waits 300 ms over a 0.15 ratio")
 def test_terrain_forward_camera_and_a_20_percent_slip(tmp_path):
     r = SimRun(SimOptions(scenario="terrain-forward", board=_forward_board(tmp_path), out_dir=str(tmp_path),
                           progress=False)).run()
