@@ -14,8 +14,12 @@ MIN_CONFIDENCE = 0.5
 
 # command name -> phrases (lower case, words separated by single spaces). Synonyms are what
 # a person would say; guide-dog handlers use bare "left", "right", "forward".
+# Not go synonyms, for safety: "go on" and "move on" are near-homophones of "hold on" (wait),
+# and the recogniser heard "stand still" (stop) as "continue"; with the three, 21 of 108 stop
+# and wait utterances of the tune voices had a go phrase as best path, without them 7
+# (hal/linux/speech/README.md, "Stop must not become go").
 PHRASES: dict[str, tuple[str, ...]] = {
-    "go": ("go", "start", "go on", "let's go", "forward", "go ahead", "continue", "walk", "move on"),
+    "go": ("go", "start", "let's go", "forward", "go ahead", "walk"),
     "stop": ("stop", "halt", "stop now", "stand still"),
     "wait": ("wait", "hold on", "pause", "wait here", "one moment"),
     "faster": ("faster", "speed up", "go faster", "quicker"),

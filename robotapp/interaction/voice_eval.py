@@ -154,14 +154,14 @@ class Result:
     audio_s: float = 0.0      # length of the rendered clip
 
 
-def run(items: list[Item], progress=None) -> list[Result]:
+def run(items: list[Item], progress=None, tuning=None) -> list[Result]:
     from hal.linux.speech.recognizer import decode_pcm
     phrases = grammar_phrases()
     out = []
     for i, item in enumerate(items):
         audio = render(item)
         t0 = time.perf_counter()
-        text, conf = decode_pcm(audio, SR, phrases)
+        text, conf = decode_pcm(audio, SR, phrases, tuning)
         out.append(Result(item, text, conf, time.perf_counter() - t0, len(audio) / SR))
         if progress and i % 100 == 99:
             progress(f"{i + 1}/{len(items)}")
@@ -183,6 +183,8 @@ def score(results: list[Result], threshold: float = MIN_CONFIDENCE) -> dict:
         return c.name if r.confidence >= (stop_threshold if c.name in ("stop", "wait") else threshold) else None
 
     right = sum(parsed(r) == r.item.expected for r in cmd)
+    # the best path's command, before any threshold: what no confidence can improve on
+    best_right = sum((c := parse_command(r.text, 1.0, 0.0)) is not None and c.name == r.item.expected for r in cmd)
     wrong = [r for r in cmd if parsed(r) != r.item.expected]
     accepted = [r for r in oov if parsed(r) is not None]
     times = np.array([r.decode_s for r in results]) if results else np.zeros(1)
@@ -192,6 +194,7 @@ def score(results: list[Result], threshold: float = MIN_CONFIDENCE) -> dict:
         "clip_s_mean": round(float(np.mean([r.audio_s for r in results])) if results else 0.0, 2),
         "command_utterances": len(cmd), "command_correct": right,
         "command_rate": round(right / max(1, len(cmd)), 4),
+        "best_path_rate": round(best_right / max(1, len(cmd)), 4),
         "command_misrecognised": sum(parsed(r) is not None for r in wrong),
         "command_rejected": sum(parsed(r) is None for r in wrong),
         "oov_utterances": len(oov), "oov_accepted": len(accepted),
@@ -202,6 +205,81 @@ def score(results: list[Result], threshold: float = MIN_CONFIDENCE) -> dict:
     }
 
 
+# Enrolment (speaker adaptation, hal/linux/speech/adapt.py): the user says the first two
+# phrases of every command once, at set-up, in a quiet room; the robot is then used at
+# other speeds and in all the noises. The protocol keeps enrolment and test apart.
+ENROL_SPEED_WPM = 170
+ENROL_NOISE = ("pink", 20.0)
+ENROL_PHRASES_PER_COMMAND = 2
+
+
+def enrolment_items(voice: str, pitch: int) -> list[Item]:
+    noise, snr = ENROL_NOISE
+    return [Item(p, name, voice, pitch, ENROL_SPEED_WPM, noise, snr, seed=100000 + i)
+            for i, (name, p) in enumerate((n, p) for n, ps in PHRASES.items() for p in ps[:ENROL_PHRASES_PER_COMMAND])]
+
+
+def run_enrolled(split: str, every: int, tuning, out_dir: str, progress=None) -> dict:
+    """Per voice of the split: enrol, then decode that voice's utterances at the other speeds
+    with and without the transform. Returns the speaker-independent and the adapted scores
+    over the same test utterances, and each voice's enrolment figures."""
+    import dataclasses
+    import os
+    from hal.linux.speech.adapt import enrol
+    from hal.linux.speech.recognizer import RecognizerTuning, resample_to_16k
+    tuning = tuning or RecognizerTuning()
+    items = [it for it in build_set(split)[:: max(1, every)] if it.speed_wpm != ENROL_SPEED_WPM]
+    base_all, adapted_all, voices = [], [], {}
+    for voice, pitch in VOICES[split]:
+        mine = [it for it in items if it.voice == voice]
+        recs = [(resample_to_16k(render(it), SR), it.text) for it in enrolment_items(voice, pitch)]
+        path = os.path.join(out_dir, f"mllr-{voice}.txt")
+        t0 = time.monotonic()
+        res = enrol(recs, tuning, path)
+        enrol_s = time.monotonic() - t0
+        base = run(mine, progress, tuning)
+        adapted = run(mine, progress, dataclasses.replace(tuning, mllr_path=path))
+        sb, sa = score(base), score(adapted)
+        voices[voice] = {"enrolment": dataclasses.asdict(res), "enrol_s": round(enrol_s, 1),
+                         "speaker_independent": {k: sb[k] for k in ("command_rate", "best_path_rate", "oov_rate")},
+                         "adapted": {k: sa[k] for k in ("command_rate", "best_path_rate", "oov_rate")}}
+        if progress:
+            progress(f"{voice}: {voices[voice]}")
+        base_all += base
+        adapted_all += adapted
+    return {"voices": voices, "speaker_independent": score(base_all), "adapted": score(adapted_all),
+            "base": base_all, "adapted_results": adapted_all}
+
+
+def dump(path: str, results: list[Result], label: str, append: bool = False) -> None:
+    import dataclasses
+    with open(path, "a" if append else "w") as f:
+        for r in results:
+            f.write(json.dumps({"label": label, **dataclasses.asdict(r.item), "heard": r.text,
+                                "confidence": round(r.confidence, 4)}) + "\n")
+
+
+def tuning_from(settings: list[str]):
+    """["remove_noise=false", "topn=8"] -> a RecognizerTuning with those fields changed."""
+    import dataclasses
+    from hal.linux.speech.recognizer import RecognizerTuning
+    base = RecognizerTuning()
+    fields = {f.name: f for f in dataclasses.fields(base)}
+    changes = {}
+    for item in settings:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
+        kind = type(getattr(base, key))
+        if kind is bool:
+            if text.lower() not in ("true", "false", "yes", "no", "1", "0"):
+                raise ValueError(f"--set {item!r}: not a boolean")
+            changes[key] = text.lower() in ("true", "yes", "1")
+        else:
+            changes[key] = kind(text)
+    return dataclasses.replace(base, **changes)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="voice-eval", description=__doc__.split("\n\n")[0])
     ap.add_argument("--split", choices=sorted(VOICES), default="eval")
@@ -209,6 +287,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=1, help="only every N-th utterance (a quick subset while tuning)")
     ap.add_argument("--sweep", action="store_true", help="also score a range of confidence thresholds")
     ap.add_argument("--errors", action="store_true", help="list misrecognitions and false accepts")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a RecognizerTuning field for this run (e.g. remove_noise=false); repeatable")
+    ap.add_argument("--dump", default=None, metavar="FILE",
+                    help="write every result as a JSON line (utterance, decoded text, confidence) for analysis")
+    ap.add_argument("--enrol", action="store_true",
+                    help="speaker adaptation: per voice, enrol at one speed, test at the others, with and without")
+    ap.add_argument("--enrol-dir", default=None, help="--enrol: where the transforms are written (default: a temp dir)")
     ap.add_argument("--loop-stall", action="store_true",
                     help="instead: how much decoding slows the robot's loop (hal/linux/speech/loop_stall.py)")
     ap.add_argument("--rounds", type=int, default=3, help="--loop-stall: times every mode is measured")
@@ -221,15 +306,45 @@ def main(argv: list[str] | None = None) -> int:
         for name, row in measure(grammar_phrases(), rounds=args.rounds, print_row=lambda r: print(r, flush=True)).items():
             print(json.dumps({"mode": name, **row}))
         return 0
+    try:
+        tuning = tuning_from(args.set)
+    except ValueError as exc:
+        print(f"voice-eval: {exc}", file=sys.stderr)
+        return 2
+    if args.enrol:
+        import tempfile
+        out_dir = args.enrol_dir or tempfile.mkdtemp(prefix="voice-enrol-")
+        t0 = time.monotonic()
+        got = run_enrolled(args.split, args.every, tuning, out_dir, progress=lambda s: print(s, file=sys.stderr))
+        for key in ("speaker_independent", "adapted"):
+            if not args.errors:
+                got[key].pop("errors")
+                got[key].pop("oov_false_accepts")
+        if args.dump:
+            dump(args.dump, got["base"], "speaker_independent")
+            dump(args.dump, got["adapted_results"], "adapted", append=True)
+        print(json.dumps({"split": args.split, "every": args.every, "settings": args.set, "transforms": out_dir,
+                          "enrolment": {"speed_wpm": ENROL_SPEED_WPM, "noise": "%s@%gdB" % ENROL_NOISE,
+                                        "phrases_per_command": ENROL_PHRASES_PER_COMMAND},
+                          "voices": got["voices"], "speaker_independent": got["speaker_independent"],
+                          "adapted": got["adapted"], "seconds": round(time.monotonic() - t0, 1)}, indent=1))
+        if args.sweep:
+            for th in (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7):
+                a, b = score(got["base"], th), score(got["adapted_results"], th)
+                print(f"threshold {th:.2f}: speaker-independent commands {a['command_rate']:.3f} oov {a['oov_rate']:.3f}"
+                      f" | adapted commands {b['command_rate']:.3f} oov {b['oov_rate']:.3f}")
+        return 0
     items = build_set(args.split, args.limit)[:: max(1, args.every)]
     t0 = time.monotonic()
-    results = run(items, progress=lambda s: print(s, file=sys.stderr))
+    results = run(items, progress=lambda s: print(s, file=sys.stderr), tuning=tuning)
     elapsed = time.monotonic() - t0
+    if args.dump:
+        dump(args.dump, results, "run")
     summary = score(results)
     if not args.errors:
         summary.pop("errors")
         summary.pop("oov_false_accepts")
-    summary.update(split=args.split, every=args.every, voices=[v for v, _ in VOICES[args.split]], speeds_wpm=list(SPEEDS_WPM),
+    summary.update(split=args.split, every=args.every, settings=args.set, voices=[v for v, _ in VOICES[args.split]], speeds_wpm=list(SPEEDS_WPM),
                    noises=[f"{k}@{s:g}dB" for k, s in NOISES], seconds=round(elapsed, 1))
     print(json.dumps(summary, indent=1))
     if args.sweep:

@@ -28,3 +28,10 @@ def test_grammar_phrases_parse_back_to_their_command():
     for phrase in grammar_phrases():
         assert phrase == normalise(phrase)
         assert parse_command(phrase, 1.0) is not None
+
+
+def test_no_go_phrase_is_a_near_homophone_of_a_stop_or_wait_phrase():
+    # removed for safety (hal/linux/speech/README.md): heard in place of hold on / stand still
+    go = set(PHRASES["go"])
+    assert not go & {"go on", "move on", "continue"}
+    assert parse_command("continue", 1.0) is None

@@ -37,9 +37,13 @@ def _wait(pred, timeout=60.0):
     return False
 
 
+HANG_S = 20.0
+
+
 @pytest.fixture
 def child(espeak):
-    d = DecoderProcess(hang_timeout_s=1.0)
+    # generous: a decode on a loaded 2-core machine can take seconds; the hang test shortens it
+    d = DecoderProcess(hang_timeout_s=HANG_S)
     d.set_phrases(PHRASES)
     yield d
     d.close()
@@ -72,8 +76,10 @@ def test_a_killed_child_is_a_device_error_and_a_restart_recovers(child):
 def test_a_hung_child_is_killed_as_a_timeout(child):
     pid = child.pid
     os.kill(pid, signal.SIGSTOP)
+    child.hang_timeout_s = 1.0
     with pytest.raises(DeviceTimeout, match="hung"):
         child.decode(_pcm("stop").tobytes())
+    child.hang_timeout_s = HANG_S
     assert not child.alive()
     with pytest.raises(ProcessLookupError):      # killed and reaped, not left stopped
         os.kill(pid, 0)
@@ -233,3 +239,34 @@ def test_sim_recogniser_reports_a_dead_child_then_hears_again(espeak, tmp_path):
         assert dev._worker._decoder.starts == 2
     finally:
         dev.close()
+
+
+def test_child_uses_the_speaker_transform_as_the_in_process_recogniser(espeak, tmp_path):
+    """The tuning's transform reaches the child (its config travels as JSON) and decodes as
+    in-process; a transform file that disappeared after the board check is a recogniser
+    that cannot start (a DeviceError: the robot stops), not a crash."""
+    from hal.linux.speech.adapt import MllrTransform
+    from hal.linux.speech.recognizer import Recognizer, RecognizerTuning
+    t = MllrTransform.identity(3, 13)
+    t.b[0, 0] = 0.5                       # a mild cepstral offset: decoding must differ from none
+    path = str(tmp_path / "user.mllr")
+    t.write(path)
+    tuning = RecognizerTuning(mllr_path=path)
+    d = DecoderProcess(tuning, hang_timeout_s=5.0)
+    try:
+        d.set_phrases(PHRASES)
+        pcm = _pcm("turn left", 1).tobytes()
+        want = Recognizer(PHRASES, tuning).decode_segment(pcm)
+        plain = Recognizer(PHRASES).decode_segment(pcm)
+        got = d.decode(pcm)
+        assert got.text == want[0] and got.confidence == pytest.approx(want[1])
+        assert want[1] != pytest.approx(plain[1])      # the transform was applied
+    finally:
+        d.close()
+    os.remove(path)
+    gone = DecoderProcess(tuning, hang_timeout_s=5.0)
+    try:
+        with pytest.raises(DeviceError, match="does not exist"):
+            gone.set_phrases(PHRASES)
+    finally:
+        gone.close()

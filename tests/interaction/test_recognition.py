@@ -107,3 +107,113 @@ def test_confidence_is_a_monotonic_map_to_0_1():
     vals = [R.confidence_of(r) for r in (-1e9, -60, R.CONF_CENTRE, 0, 1e9)]
     assert vals == sorted(vals) and vals[0] == pytest.approx(0, abs=1e-9) and vals[-1] == pytest.approx(1)
     assert R.confidence_of(R.CONF_CENTRE) == pytest.approx(0.5)
+
+
+# ---------------------------------------------------------------- the front end and adaptation
+
+def _noisy_pcm(text, seed, voice="en-us", speed=160):
+    x = ve.render(ve.Item(text, None, voice, 50, speed, "pink", 20.0, seed))
+    return R.resample_to_16k(x, ve.SR)
+
+
+def _decode(d, feed):
+    d.start_utt()
+    feed()
+    d.end_utt()
+    lm = d.get_logmath()
+    return [(s.word, s.start_frame, s.end_frame, round(lm.log(s.ascore)) if s.ascore > 0 else None) for s in d.seg()]
+
+
+def test_feature_settings_need_a_model_directory():
+    pytest.importorskip("pocketsphinx")
+    from pocketsphinx import Decoder
+    from hal.linux.speech.model import model_dir_with
+    # pocketsphinx ignores front-end keyword arguments (feat.params wins) ...
+    assert Decoder(lm=None, loglevel="FATAL", remove_noise=False).config["remove_noise"] is True
+    # ... so a setting needs a model directory whose feat.params has it
+    assert Decoder(lm=None, loglevel="FATAL", hmm=model_dir_with({"remove_noise": "no"})).config["remove_noise"] is False
+    assert R.RecognizerTuning(remove_noise=False).decoder_kwargs()["hmm"] == model_dir_with({"remove_noise": "no"})
+
+
+def test_numpy_cepstra_are_the_decoders_own(espeak):
+    """features.py against pocketsphinx's front end (without its noise removal): the same
+    words, word boundaries and acoustic scores from the cepstra as from the audio."""
+    from pocketsphinx import Decoder
+    from hal.linux.speech import features as F
+    from hal.linux.speech.model import default_model_dir, model_dir_with
+    d = Decoder(lm=None, loglevel="FATAL", bestpath=False, hmm=model_dir_with({"remove_noise": "no"}))
+    d.add_jsgf_string("c", R.build_jsgf(["turn left", "battery", "where am i", "stop"]))
+    d.activate_search("c")
+    fe = F.read_feat_params(default_model_dir())
+    for text, seed in (("turn left", 1), ("where am i", 3)):
+        pcm = _noisy_pcm(text, seed)
+        want = _decode(d, lambda: d.process_raw(pcm.tobytes(), full_utt=True))
+        got = _decode(d, lambda: d.process_cep(F.cepstra(pcm, fe).tobytes(), full_utt=True))
+        assert [w for w, *_ in want if w not in ("<sil>", "(NULL)")] == text.split()
+        assert got == want
+
+
+def test_model_files_read_as_the_decoder_uses_them():
+    pytest.importorskip("pocketsphinx")
+    from hal.linux.speech.model import AcousticModel
+    m = AcousticModel.load()
+    n_cb, n_f, n_d, L = m.means.shape
+    assert (n_f, L) == (3, 13) and n_cb == len(m.ciphones) and "SIL" in m.ciphones
+    w = np.exp(m.logw).sum(axis=1)      # mixture weights of every senone sum to 1 (8-bit quantised)
+    assert 0.85 < w.min() and w.max() < 1.01
+
+
+def test_transform_file_round_trip_and_identity_changes_nothing(espeak, tmp_path):
+    from hal.linux.speech.adapt import MllrTransform, check_transform
+    rng = np.random.default_rng(0)
+    t = MllrTransform(np.eye(13)[None].repeat(3, 0) + 0.01 * rng.standard_normal((3, 13, 13)),
+                      rng.standard_normal((3, 13)), np.ones((3, 13)))
+    t.write(str(tmp_path / "t.txt"))
+    back = check_transform(str(tmp_path / "t.txt"))
+    assert np.allclose(back.A, t.A, atol=1e-7) and np.allclose(back.b, t.b, atol=1e-7)
+    MllrTransform.identity(3, 13).write(str(tmp_path / "id.txt"))
+    phrases = ["turn left", "battery", "stop"]
+    plain = R.Recognizer(phrases)
+    ident = R.Recognizer(phrases, R.RecognizerTuning(mllr_path=str(tmp_path / "id.txt")))
+    pcm = _noisy_pcm("battery", 2)
+    a, b = plain.segments(pcm), ident.segments(pcm)
+    assert [(s.text, round(s.confidence, 6)) for s in a] == [(s.text, round(s.confidence, 6)) for s in b]
+
+
+def test_bad_transform_files_are_refused(tmp_path):
+    pytest.importorskip("pocketsphinx")
+    from hal.linux.speech.adapt import check_transform
+    from hal.linux.speech.listen import PocketsphinxSpeechInSettings
+    (tmp_path / "short.txt").write_text("1\n3\n13\n1 0 0\n")
+    (tmp_path / "nan.txt").write_text("1\n1\n2\n1 0 0 nan\n0 0\n1 1\n")
+    for name, why in (("missing.txt", "no such file"), ("short.txt", "truncated"), ("nan.txt", "shape")):
+        with pytest.raises(ValueError, match=why):
+            check_transform(str(tmp_path / name))
+    with pytest.raises(ValueError, match="no such file"):      # at board load, not at the first utterance
+        PocketsphinxSpeechInSettings(speaker_transform=str(tmp_path / "missing.txt"))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        R.RecognizerTuning(mllr_path=str(tmp_path / "missing.txt")).decoder_kwargs()
+
+
+def test_enrolment_fits_the_speaker_better_and_is_loadable(espeak, tmp_path):
+    """A few enrolment utterances of one voice: the second round's frames fit the adapted
+    model better than the first round's fitted the original one, and the decoder loads it."""
+    from hal.linux.speech.adapt import check_transform, enrol
+    texts = ["turn left", "battery", "where am i", "stop", "slow down", "turn around"]
+    recs = [(_noisy_pcm(t, 50 + i, voice="en-gb-x-rp", speed=170), t) for i, t in enumerate(texts)]
+    recs.append((np.zeros(16000, dtype=np.int16), "stop"))        # silence: no segment, skipped
+    out = str(tmp_path / "user.mllr")
+    res = enrol(recs, R.RecognizerTuning(), out)
+    assert res.utterances == 7 and 4 <= res.aligned <= 6 and res.frames > 100
+    assert res.loglik_per_frame[1] > res.loglik_per_frame[0]
+    t = check_transform(out)
+    assert not np.allclose(t.A, np.eye(13)[None].repeat(3, 0))
+    rec = R.Recognizer(texts, R.RecognizerTuning(mllr_path=out))
+    assert rec.segments(_noisy_pcm("battery", 99, voice="en-gb-x-rp", speed=130))
+
+
+def test_enrolment_with_nothing_usable_is_an_error(espeak, tmp_path):
+    from hal.linux.speech.adapt import enrol
+    with pytest.raises(ValueError, match="aligned"):
+        enrol([(np.zeros(16000, dtype=np.int16), "stop")], R.RecognizerTuning(), str(tmp_path / "x"))
+    assert not (tmp_path / "x").exists()

@@ -59,14 +59,22 @@ class PocketsphinxSpeechInSettings(SpeechInSettings):
     hang_timeout_s: float = setting(HANG_TIMEOUT_S, gt=0.5, le=120,
                                     doc="a decode longer than this plus the segment's length is a hung recogniser")
     start_timeout_s: float = setting(START_TIMEOUT_S, gt=1, le=600, doc="the recogniser process's start-up limit")
+    speaker_transform: str = setting("", doc="the user's enrolment transform (python -m hal.linux.speech.adapt); "
+                                             "empty: the speaker-independent model")
 
     def __post_init__(self):
         if self.sample_rate_hz != SAMPLE_RATE_HZ:
             raise ValueError(f"sample_rate_hz: the en-us model needs {SAMPLE_RATE_HZ} Hz, got {self.sample_rate_hz}")
+        if self.speaker_transform:
+            # checked here, at board load, so a bad file stops start-up with its reason
+            # instead of a recogniser process that keeps failing to start
+            from hal.linux.speech.adapt import check_transform
+            check_transform(self.speaker_transform)
 
     def tuning(self) -> RecognizerTuning:
         return RecognizerTuning(vad_mode=self.vad_mode,
-                                max_utterance_s=self.max_utterance_s)
+                                max_utterance_s=self.max_utterance_s,
+                                mllr_path=self.speaker_transform)
 
 
 def arecord_command(s: PocketsphinxSpeechInSettings) -> list[str]:

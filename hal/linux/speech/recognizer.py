@@ -12,7 +12,8 @@ The pipeline, per utterance (see README.md here for the measurements behind each
 3. Grammar pass: the FSG search over a flat alternative of whole phrases, with batch CMN
    (the model's feat.params) over the whole segment, and `bestpath=False`: the lattice
    best-path step of pocketsphinx 5 returns partial, non-final paths ("turn", "why") for FSG
-   searches and cost 8-10 points of accuracy here.
+   searches and cost 8-10 points of accuracy here. When the user has enrolled, both passes
+   load their speaker transform (`mllr_path`, adapt.py).
 4. Rejection (the confidence): a second pass over the same segment with the free phone loop
    (allphone search with the model's phonetic trigram). For each word of the grammar
    hypothesis, the acoustic log-likelihood ratio per frame between the word's frames on the
@@ -64,6 +65,21 @@ class RecognizerTuning:
     grammar_beam: float = 1e-64    # beam/pbeam of the grammar pass (default 1e-48): wider finds
     grammar_wbeam: float = 1e-48   # the right phrase more often in noise; the phone pass keeps
                                    # the defaults, it only needs a good path, not the best
+    remove_noise: bool = True      # the front end's own noise removal (feat.params -remove_noise)
+    mllr_path: str = ""            # the user's speaker transform (adapt.py), "" for none
+
+    def decoder_kwargs(self) -> dict:
+        """The acoustic-model arguments both passes share. Front-end settings need a model
+        directory of their own: pocketsphinx ignores them as Decoder arguments (model.py)."""
+        from hal.linux.speech.model import model_dir_with
+        kw = {"hmm": model_dir_with(None if self.remove_noise else {"remove_noise": "no"})}
+        if self.mllr_path:
+            if not os.path.isfile(self.mllr_path):
+                # not ValueError (the grammar's error): in the child this is a recogniser that
+                # cannot start, a device fault the robot stops for (the board check missed it)
+                raise FileNotFoundError(f"speaker transform {self.mllr_path} does not exist")
+            kw["mllr"] = self.mllr_path
+        return kw
 
 
 def _word(phrase_word: str) -> str:
@@ -210,6 +226,28 @@ class StreamSegmenter:
         return [seg]
 
 
+def prepare(pcm: bytes, tuning: RecognizerTuning) -> bytes:
+    """An endpointed segment as the decoder gets it (noise reduction)."""
+    if tuning.denoise:
+        return spectral_subtract(np.frombuffer(pcm, "<i2")).tobytes()
+    return pcm
+
+
+def speech_segment(pcm16: np.ndarray, tuning: RecognizerTuning) -> bytes | None:
+    """The longest endpointed segment of a recording, prepared as for decoding: the frames
+    speaker adaptation is estimated on (adapt.py). None when there is no speech in it."""
+    seg = StreamSegmenter(tuning)
+    data = np.ascontiguousarray(pcm16, dtype="<i2").tobytes()
+    found = []
+    for off in range(0, len(data) - seg.frame_bytes + 1, seg.frame_bytes):
+        found += seg.feed(data[off:off + seg.frame_bytes])
+    found += seg.flush()
+    found = [f for f in found if len(f[2]) >= 2 * SAMPLE_RATE_HZ // 10]
+    if not found:
+        return None
+    return prepare(max(found, key=lambda f: len(f[2]))[2], tuning)
+
+
 _FILLERS = ("<sil>", "<s>", "</s>", "(NULL)")
 
 
@@ -226,12 +264,14 @@ class Recognizer:
         # lm=None: no n-gram model; the grammar is the only word search. bestpath=False: see
         # the module docstring. Partial-result notices would flood stderr: loglevel FATAL.
         t = self.tuning
+        am = t.decoder_kwargs()
         self._decoder = Decoder(lm=None, samprate=SAMPLE_RATE_HZ, bestpath=False, topn=t.topn,
                                 beam=t.grammar_beam, pbeam=t.grammar_beam, wbeam=t.grammar_wbeam,
-                                loglevel="FATAL")
-        # a second decoder (same model, default beams) for the phone loop: beams are per decoder
+                                loglevel="FATAL", **am)
+        # a second decoder (same model, default beams) for the phone loop: beams are per decoder.
+        # It gets the speaker transform too, so the likelihood ratio compares like with like.
         self._phones = Decoder(lm=None, samprate=SAMPLE_RATE_HZ, bestpath=False, topn=t.topn, loglevel="FATAL",
-                               allphone=os.path.join(get_model_path(), "en-us-phone.lm.bin"))
+                               allphone=os.path.join(get_model_path(), "en-us-phone.lm.bin"), **am)
         self._logmath = self._decoder.get_logmath()
         self.set_phrases(phrases)
 
@@ -245,6 +285,9 @@ class Recognizer:
             self.jsgf = build_jsgf(self.phrases)
             self._decoder.add_jsgf_string("commands", self.jsgf)
             self._decoder.activate_search("commands")
+
+    def prepare(self, pcm: bytes) -> bytes:
+        return prepare(pcm, self.tuning)
 
     def segmenter(self) -> StreamSegmenter:
         return StreamSegmenter(self.tuning)
@@ -265,8 +308,7 @@ class Recognizer:
         """(hypothesis text, worst-word log-likelihood ratio per frame) of one segment."""
         if len(pcm) < 2 * SAMPLE_RATE_HZ // 10:       # under 0.1 s: nothing to decode
             return "", -1e9
-        if self.tuning.denoise:
-            pcm = spectral_subtract(np.frombuffer(pcm, "<i2")).tobytes()
+        pcm = self.prepare(pcm)
         with self._lock:
             hyp, words, n = self._run(self._decoder, pcm)
             if hyp is None or not hyp.hypstr:
