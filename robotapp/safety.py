@@ -50,7 +50,7 @@ class SafetyConfig:
     stall_min_command_rps: float = setting(1.0, gt=0, doc="commands slower than this are not judged for stall")
     slip_ratio: float = setting(0.15, gt=0, lt=1, doc="|wheel - ground| / wheel speed that is slip")
     slip_min_speed_mps: float = setting(0.05, gt=0, doc="slower than this, slip is not judged")
-    slip_ms: float = setting(300.0, gt=0)
+    slip_ms: float = setting(150.0, gt=0, doc="the slip ratio held this long is slip (both speeds are low-passed alike already)")
     gps_stale_ms: float = setting(3000.0, gt=0, doc="no fix this long: position unknown (degrades only)")
 
     def __post_init__(self):

@@ -92,8 +92,6 @@ def test_terrain_ground_camera_on_seed_003s_grid(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 6: speed error 0.0084 now (target 0.01, met), but the 20 % slip "
-                   "is seen after 0.6 s (target 0.5 s): robotapp/safety.py waits 300 ms over a 0.15 ratio")
 def test_terrain_forward_camera_and_a_20_percent_slip(tmp_path):
     r = SimRun(SimOptions(scenario="terrain-forward", board=_forward_board(tmp_path), out_dir=str(tmp_path),
                           progress=False)).run()
