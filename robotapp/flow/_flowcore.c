@@ -46,8 +46,7 @@ typedef struct {
 
 typedef struct {
     int h, w;
-    uint8_t *s0, *s1;
-    int16_t *ex0, *ey0, *ex1, *ey1;
+    uint8_t *s0, *s1;  /* smoothed prev and curr of the level */
 } level_t;
 
 static inline int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
@@ -74,25 +73,46 @@ static int64_t isqrt64(int64_t n) {
     return x;
 }
 
-/* reference.smooth_u8; tmp holds h*w uint16. Interior loops are branch-free for SIMD.
+/* GCC/Clang vector extensions: the same code gives SSE, AVX2 or NEON vectors (and the
+   same integer results); other compilers (and GCC < 12, which lacks
+   __builtin_shufflevector) take the scalar loops; -DFLOWCORE_SCALAR forces them (tests). */
+#if !defined(FLOWCORE_SCALAR) && (defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)) && \
+    defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+#define HAVE_VECTOR_EXT 1
+typedef int16_t v8i16 __attribute__((vector_size(16)));
+typedef int32_t v8i32 __attribute__((vector_size(32)));
+typedef uint64_t v2u64 __attribute__((vector_size(16)));
+typedef uint8_t v16u8 __attribute__((vector_size(16)));
+/* 8 bytes at p, zero-extended to 8 int16 lanes: one 8-byte load and one interleave with
+   zeros (little-endian lanes), which compilers emit as movq + punpcklbw (or NEON uxtl) */
+static ALWAYS_INLINE v8i16 load8_u8(const uint8_t *p) {
+    uint64_t q;
+    memcpy(&q, p, 8);
+    v2u64 v = {q, 0};
+    v16u8 b = (v16u8)v, z = {0};
+    return (v8i16)__builtin_shufflevector(b, z, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+}
+#endif
+
+/* reference.smooth_u8. The binomial is separable and exact in integers, so the kernel
+   sums vertically first (u8 rows -> one u16 row, <= 4 x 255) and then horizontally
+   (<= 16 x 255): the same values as the reference's horizontal-then-vertical order, with
+   one row of scratch (row: w uint16) instead of a frame, so the pass stays in cache.
    Whole-frame loops index with size_t: Python builds with -fwrapv, under which int
    index arithmetic may wrap and the compiler will not vectorise. */
 static void smooth_u8(const uint8_t *restrict src, int h, int w, uint8_t *restrict dst,
-                      uint16_t *restrict tmp) {
+                      uint16_t *restrict row) {
     for (int y = 0; y < h; ++y) {
-        const uint8_t *restrict r = src + (size_t)y * w;
-        uint16_t *restrict t = tmp + (size_t)y * w;
-        if (w == 1) { t[0] = (uint16_t)(4 * r[0]); continue; }
-        t[0] = (uint16_t)(3 * r[0] + r[1]);
-        for (size_t x = 1; x + 1 < (size_t)w; ++x) t[x] = (uint16_t)(r[x - 1] + 2 * r[x] + r[x + 1]);
-        t[w - 1] = (uint16_t)(r[w - 2] + 3 * r[w - 1]);
-    }
-    for (int y = 0; y < h; ++y) {
-        const uint16_t *a = tmp + (size_t)(y > 0 ? y - 1 : 0) * w;
-        const uint16_t *b = tmp + (size_t)y * w;
-        const uint16_t *c = tmp + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
+        const uint8_t *a = src + (size_t)(y > 0 ? y - 1 : 0) * w;
+        const uint8_t *b = src + (size_t)y * w;
+        const uint8_t *c = src + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
         uint8_t *restrict d = dst + (size_t)y * w;
-        for (size_t x = 0; x < (size_t)w; ++x) d[x] = (uint8_t)((uint16_t)(a[x] + 2 * b[x] + c[x] + 8) >> 4);
+        for (size_t x = 0; x < (size_t)w; ++x) row[x] = (uint16_t)(a[x] + 2 * b[x] + c[x]);
+        if (w == 1) { d[0] = (uint8_t)((4 * row[0] + 8) >> 4); continue; }
+        d[0] = (uint8_t)((3 * row[0] + row[1] + 8) >> 4);
+        for (size_t x = 1; x + 1 < (size_t)w; ++x)
+            d[x] = (uint8_t)((uint16_t)(row[x - 1] + 2 * row[x] + row[x + 1] + 8) >> 4);
+        d[w - 1] = (uint8_t)((row[w - 2] + 3 * row[w - 1] + 8) >> 4);
     }
 }
 
@@ -108,29 +128,41 @@ static void half_u8(const uint8_t *restrict src, int w, uint8_t *restrict dst, i
     }
 }
 
-/* reference.gradients */
-static void gradients(const uint8_t *restrict s, int h, int w, int16_t *restrict ex,
-                      int16_t *restrict ey) {
-    for (int y = 0; y < h; ++y) {
-        const uint8_t *r = s + (size_t)y * w;
-        const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w;
-        const uint8_t *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
-        int16_t *restrict gx = ex + (size_t)y * w, *restrict gy = ey + (size_t)y * w;
-        for (size_t x = 0; x < (size_t)w; ++x) gy[x] = (int16_t)(dn[x] - up[x]);
-        if (w == 1) { gx[0] = 0; continue; }
-        gx[0] = (int16_t)(r[1] - r[0]);
-        for (size_t x = 1; x + 1 < (size_t)w; ++x) gx[x] = (int16_t)(r[x + 1] - r[x - 1]);
-        gx[w - 1] = (int16_t)(r[w - 1] - r[w - 2]);
-    }
+/* reference.gradients at one pixel inside the frame (replicated border): the kernel never
+   stores gradient images. Selection streams |Ex| + |Ey| row by row (mag_row), and each
+   tracked point computes the few features its windows read (feature_window), so a frame
+   keeps only its smoothed levels (uint8), which stay in cache even at VGA. */
+static inline int32_t ex_at(const uint8_t *s, int w, int x, int y) {
+    const uint8_t *r = s + (size_t)y * w;
+    return (int32_t)r[x + 1 < w ? x + 1 : w - 1] - (int32_t)r[x > 0 ? x - 1 : 0];
+}
+static inline int32_t ey_at(const uint8_t *s, int h, int w, int x, int y) {
+    return (int32_t)s[(size_t)(y + 1 < h ? y + 1 : h - 1) * w + x] - (int32_t)s[(size_t)(y > 0 ? y - 1 : 0) * w + x];
 }
 
-/* |Ex| + |Ey| (<= 510), the strength used to pick pixels */
-static void magnitude(const int16_t *restrict ex, const int16_t *restrict ey, size_t n,
-                      int16_t *restrict mag) {
-    for (size_t i = 0; i < n; ++i) {
-        int16_t a = ex[i], b = ey[i];
-        mag[i] = (int16_t)((a < 0 ? -a : a) + (b < 0 ? -b : b));
+/* |Ex| + |Ey| (<= 510, the strength used to pick pixels) of row y, columns [x0, x1) */
+static void mag_row(const uint8_t *s, int h, int w, int y, int x0, int x1, int16_t *restrict out) {
+    const uint8_t *r = s + (size_t)y * w;
+    const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w, *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
+    int xa = x0 > 1 ? x0 : 1, xb = x1 < w - 1 ? x1 : w - 1;  /* columns with both neighbours */
+    for (int x = x0; x < x1 && x < xa; ++x) out[x - x0] = (int16_t)(absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x]));
+    int16_t *restrict o = out + (xa - x0);
+    size_t nv = xb > xa ? (size_t)(xb - xa) : 0, i = 0;
+#ifdef HAVE_VECTOR_EXT
+    for (; i + 8 <= nv; i += 8) {
+        size_t x = (size_t)xa + i;
+        v8i16 a = load8_u8(r + x + 1) - load8_u8(r + x - 1), b = load8_u8(dn + x) - load8_u8(up + x);
+        v8i16 sa = a >> 15, sb = b >> 15;  /* |a| = (a ^ sign) - sign */
+        v8i16 m = ((a ^ sa) - sa) + ((b ^ sb) - sb);
+        memcpy(o + i, &m, 16);
     }
+#endif
+    for (; i < nv; ++i) {
+        size_t x = (size_t)xa + i;
+        int a = r[x + 1] - r[x - 1], b = dn[x] - up[x];
+        o[i] = (int16_t)((a < 0 ? -a : a) + (b < 0 ? -b : b));
+    }
+    for (int x = xb > xa ? xb : xa; x < x1; ++x) out[x - x0] = (int16_t)(absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x]));
 }
 
 /* The strongest pixel of each cell of one band of cells, first in raster order on ties
@@ -139,16 +171,15 @@ static void magnitude(const int16_t *restrict ex, const int16_t *restrict ey, si
    and the first row reaching it (long loops over the row, which vectorise); then each cell
    reduces its columns: the maximum, and the least (row, column) among columns that hold it.
    Rows are kept relative to y0 in uint16: bands are shorter than 65536 rows (frames are at
-   most 32767 px a side). cm, cr: scratch of x1 - x0. */
-static void band_argmax(const int16_t *mag, int w, int x0, int x1, int y0, int y1, int cell,
-                        int16_t *restrict cm, uint16_t *restrict cr, int16_t *best,
-                        int32_t *bx, int32_t *by) {
+   most 32767 px a side). cm, cr, m: scratch of x1 - x0. */
+static void band_argmax(const uint8_t *s, int h, int w, int x0, int x1, int y0, int y1, int cell,
+                        int16_t *restrict cm, uint16_t *restrict cr, int16_t *restrict m,
+                        int16_t *best, int32_t *bx, int32_t *by) {
     size_t n = (size_t)(x1 - x0);
-    const int16_t *first = mag + (size_t)y0 * w + x0;
-    memcpy(cm, first, n * sizeof(int16_t));
+    mag_row(s, h, w, y0, x0, x1, cm);
     memset(cr, 0, n * sizeof(uint16_t));
     for (int y = y0 + 1; y < y1; ++y) {
-        const int16_t *restrict m = mag + (size_t)y * w + x0;
+        mag_row(s, h, w, y, x0, x1, m);
         uint16_t ry = (uint16_t)(y - y0);
         for (size_t x = 0; x < n; ++x) {
             int gt = m[x] > cm[x];
@@ -174,8 +205,8 @@ static int levels_used(int h, int w, int levels) {
     return n;
 }
 
-/* reference.select_points; returns the count, writes x, y in cell order */
-static int select_points(const int16_t *mag, int h, int w, const params_t *p,
+/* reference.select_points on the smoothed frame s; returns the count, writes x, y in cell order */
+static int select_points(const uint8_t *s, int h, int w, const params_t *p,
                          int margin, int32_t *xs, int32_t *ys, int cap) {
     int ih = h - 2 * margin, iw = w - 2 * margin;
     if (ih <= 0 || iw <= 0) return 0;
@@ -187,7 +218,7 @@ static int select_points(const int16_t *mag, int h, int w, const params_t *p,
     int ny = (ih + cell - 1) / cell, nx = (iw + cell - 1) / cell;
     size_t ncell = (size_t)ny * nx;
     int32_t *bx = malloc(ncell * sizeof(int32_t)), *by = malloc(ncell * sizeof(int32_t));
-    int16_t *bm = malloc(ncell * sizeof(int16_t)), *cm = malloc((size_t)iw * sizeof(int16_t));
+    int16_t *bm = malloc(ncell * sizeof(int16_t)), *cm = malloc(2 * (size_t)iw * sizeof(int16_t));
     uint16_t *cr = malloc((size_t)iw * sizeof(uint16_t));
     if (!bx || !by || !bm || !cm || !cr) { free(bx); free(by); free(bm); free(cm); free(cr); return -1; }
     int n = 0;
@@ -196,7 +227,8 @@ static int select_points(const int16_t *mag, int h, int w, const params_t *p,
     for (int cy = 0; cy < ny; ++cy) {
         int y1 = clampi((cy + 1) * cell, 0, ih) + margin;
         /* the band's cells land at bx/by/bm + n; those below min_gradient are squeezed out */
-        band_argmax(mag, w, margin, margin + iw, cy * cell + margin, y1, cell, cm, cr, bm + n, bx + n, by + n);
+        band_argmax(s, h, w, margin, margin + iw, cy * cell + margin, y1, cell, cm, cr, cm + iw,
+                    bm + n, bx + n, by + n);
         for (int cx = 0, k = n; cx < nx; ++cx, ++k) {
             int best = bm[k];
             if (best >= p->min_gradient) {
@@ -223,51 +255,88 @@ static int select_points(const int16_t *mag, int h, int w, const params_t *p,
     return out;
 }
 
-/* The default 3x3 patch of reference.feature_costs, rows padded to 4 lanes: t4x, t4y hold
-   the template's rows with a 0 in lane 3, and lane 3's difference is masked out, so each
-   row is one short vector (the read of column cx + 2 needs cx + 2 < w). |d| <= 510. */
-static ALWAYS_INLINE int32_t patch_cost3(const int16_t *gx, const int16_t *gy, size_t w,
-                                         const int16_t *t4x, const int16_t *t4y) {
-    static const int16_t lane[4] = {1, 1, 1, 0};
-    int32_t acc = 0;
-    for (int j = 0; j < 3; ++j) {
-        const int16_t *a = gx + j * w, *b = gy + j * w;
-        for (int i = 0; i < 4; ++i) {
-            int32_t d = (t4x[4 * j + i] - a[i]) * lane[i], e = (t4y[4 * j + i] - b[i]) * lane[i];
-            acc += d * d + e * e;
+/* The gradient features Ex, Ey of s on the ww x wh window at (X0, Y0) (row stride ww),
+   each at the coordinates clamped into the frame, exactly what reference._gather of the
+   gradient images reads: window reads then never clamp. Interior windows (one pixel clear
+   of every side) take 8 lanes at a time. */
+static void feature_window(const uint8_t *s, int h, int w, int X0, int Y0, int ww, int wh,
+                           int16_t *restrict gx, int16_t *restrict gy) {
+    if (X0 >= 1 && X0 + ww < w && Y0 >= 1 && Y0 + wh < h) {
+        for (int j = 0; j < wh; ++j) {
+            const uint8_t *r = s + (size_t)(Y0 + j) * w + X0;
+            const uint8_t *up = r - w, *dn = r + w;
+            int16_t *restrict ox = gx + j * ww, *restrict oy = gy + j * ww;
+            int i = 0;
+#ifdef HAVE_VECTOR_EXT
+            if (ww >= 8) {
+                /* the last chunk ends at ww, overlapping the previous one (same values) */
+                for (int last = 0; !last; i += 8) {
+                    if (i + 8 >= ww) { i = ww - 8; last = 1; }
+                    v8i16 a = load8_u8(r + i + 1) - load8_u8(r + i - 1);
+                    v8i16 b = load8_u8(dn + i) - load8_u8(up + i);
+                    memcpy(ox + i, &a, 16); memcpy(oy + i, &b, 16);
+                }
+                continue;
+            }
+#endif
+            for (; i < ww; ++i) { ox[i] = (int16_t)(r[i + 1] - r[i - 1]); oy[i] = (int16_t)(dn[i] - up[i]); }
+        }
+        return;
+    }
+    for (int j = 0; j < wh; ++j) {
+        int yy = clampi(Y0 + j, 0, h - 1);
+        for (int i = 0; i < ww; ++i) {
+            int xx = clampi(X0 + i, 0, w - 1);
+            gx[j * ww + i] = (int16_t)ex_at(s, w, xx, yy);
+            gy[j * ww + i] = (int16_t)ey_at(s, h, w, xx, yy);
         }
     }
-    return acc;
 }
 
-/* one term of reference.feature_costs: SSD of gradient features at displacement (cx, cy) */
-static int32_t patch_cost(const level_t *L, int cx, int cy, int pr,
-                          const int16_t *f0x, const int16_t *f0y, const int16_t *t4x,
-                          const int16_t *t4y) {
-    int w = L->w, h = L->h, side = 2 * pr + 1;
+/* The default 3x3 patch of reference.feature_costs on the local feature windows (stride
+   cs, each row readable 4 lanes wide): per patch row one 8-lane vector {Ex[0..3], Ey[0..3]},
+   lanes 3 and 7 zero in the template t3 and masked in the window; the squares in int32
+   (|d| <= 510). GCC/Clang vector extensions, so SSE, AVX2 and NEON builds all use
+   vectors and give the same sums; other compilers take the scalar loop. */
+static ALWAYS_INLINE int32_t patch_cost3(const int16_t *cx, const int16_t *cy, int cs,
+                                         const int16_t *t3) {
+#ifdef HAVE_VECTOR_EXT
+    const v8i16 keep = {-1, -1, -1, 0, -1, -1, -1, 0};
+    v8i32 acc = {0, 0, 0, 0, 0, 0, 0, 0};
+    for (int j = 0; j < 3; ++j) {
+        uint64_t lo, hi;
+        v8i16 t;
+        memcpy(&lo, cx + j * cs, 8); memcpy(&hi, cy + j * cs, 8);
+        memcpy(&t, t3 + 8 * j, 16);
+        v2u64 q = {lo, hi};
+        v8i16 d = t - ((v8i16)q & keep);
+        v8i32 e = __builtin_convertvector(d, v8i32);
+        acc += e * e;
+    }
+    return acc[0] + acc[1] + acc[2] + acc[3] + acc[4] + acc[5] + acc[6] + acc[7];
+#else
     int32_t acc = 0;
-    if (cx - pr >= 0 && cx + pr < w && cy - pr >= 0 && cy + pr < h) {
-        if (side == 3 && cx + 2 < w) {
-            size_t o = (size_t)(cy - 1) * w + (cx - 1);
-            return patch_cost3(L->ex1 + o, L->ey1 + o, (size_t)w, t4x, t4y);
+    for (int j = 0; j < 3; ++j)
+        for (int i = 0; i < 3; ++i) {
+            int32_t d = t3[8 * j + i] - cx[j * cs + i], e = t3[8 * j + 4 + i] - cy[j * cs + i];
+            acc += d * d + e * e;
         }
-        for (int j = 0; j < side; ++j) {
-            const int16_t *gx = L->ex1 + (size_t)(cy - pr + j) * w + (cx - pr);
-            const int16_t *gy = L->ey1 + (size_t)(cy - pr + j) * w + (cx - pr);
-            const int16_t *ax = f0x + j * side, *ay = f0y + j * side;
-            for (int i = 0; i < side; ++i) {
-                int32_t dx = ax[i] - gx[i], dy = ay[i] - gy[i];
-                acc += dx * dx + dy * dy;
-            }
-        }
-    } else {
-        for (int j = 0; j < side; ++j) {
-            int yy = clampi(cy - pr + j, 0, h - 1);
-            for (int i = 0; i < side; ++i) {
-                size_t o = (size_t)yy * w + clampi(cx - pr + i, 0, w - 1);
-                int32_t dx = f0x[j * side + i] - L->ex1[o], dy = f0y[j * side + i] - L->ey1[o];
-                acc += dx * dx + dy * dy;
-            }
+    return acc;
+#endif
+}
+
+/* one term of reference.feature_costs: SSD of gradient features over the patch whose
+   top-left is at cx, cy in the local windows of curr (stride cs) */
+static int32_t patch_cost(const int16_t *cx, const int16_t *cy, int cs, int side,
+                          const int16_t *f0x, const int16_t *f0y, const int16_t *t3) {
+    if (side == 3) return patch_cost3(cx, cy, cs, t3);
+    int32_t acc = 0;
+    for (int j = 0; j < side; ++j) {
+        const int16_t *gx = cx + j * cs, *gy = cy + j * cs;
+        const int16_t *ax = f0x + j * side, *ay = f0y + j * side;
+        for (int i = 0; i < side; ++i) {
+            int32_t dx = ax[i] - gx[i], dy = ay[i] - gy[i];
+            acc += dx * dx + dy * dy;
         }
     }
     return acc;
@@ -316,28 +385,25 @@ static ALWAYS_INLINE void lk_window(
     acc[0] = bx; acc[1] = by;
 }
 
-/* reference.refine */
-static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int r, int iters,
-                   refine_out_t *ro) {
-    int w = L->w, h = L->h, side = 2 * r + 1, wn = side * side;
+
+/* reference.refine; side = 2r + 1 is a compile-time constant in the specialised copies
+   below, so the window loops unroll and vectorise */
+static ALWAYS_INLINE void refine_body(const level_t *L, int x, int y, int32_t *du, int32_t *dv,
+                                      const int r, int iters, refine_out_t *ro) {
+    const int w = L->w, h = L->h, side = 2 * r + 1, wn = side * side;
     int16_t t[WIN_MAX], gx[WIN_MAX], gy[WIN_MAX];  /* T in Q4 grey <= 4080; g <= 255 */
+    feature_window(L->s0, h, w, x - r, y - r, side, side, gx, gy);
     if (x - r >= 0 && x + r < w && y - r >= 0 && y + r < h) {
         for (int j = 0; j < side; ++j) {
-            size_t o = (size_t)(y - r + j) * w + (x - r);
-            const uint8_t *restrict sr = L->s0 + o;
-            const int16_t *restrict er = L->ex0 + o, *restrict fr = L->ey0 + o;
-            int16_t *restrict tk = t + j * side, *restrict gxk = gx + j * side, *restrict gyk = gy + j * side;
-            for (int i = 0; i < side; ++i) { tk[i] = (int16_t)(sr[i] << 4); gxk[i] = er[i]; gyk[i] = fr[i]; }
+            const uint8_t *restrict sr = L->s0 + (size_t)(y - r + j) * w + (x - r);
+            int16_t *restrict tk = t + j * side;
+            for (int i = 0; i < side; ++i) tk[i] = (int16_t)(sr[i] << 4);
         }
     } else {
         for (int j = 0; j < side; ++j) {
             int yy = clampi(y - r + j, 0, h - 1);
-            for (int i = 0; i < side; ++i) {
-                size_t o = (size_t)yy * w + clampi(x - r + i, 0, w - 1);
-                int k = j * side + i;
-                t[k] = (int16_t)(L->s0[o] << 4);
-                gx[k] = L->ex0[o]; gy[k] = L->ey0[o];
-            }
+            for (int i = 0; i < side; ++i)
+                t[j * side + i] = (int16_t)(L->s0[(size_t)yy * w + clampi(x - r + i, 0, w - 1)] << 4);
         }
     }
     int32_t s11 = 0, s12 = 0, s22 = 0;  /* <= 225 * 255^2: fits int32 */
@@ -350,21 +416,17 @@ static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int
     for (int it = 0; it < n_eval; ++it) {
         int32_t ix = floor_div256(*du), iy = floor_div256(*dv);
         int32_t fx = *du - ix * 256, fy = *dv - iy * 256;
-        /* w_ab = Q16 weight of S1[y+a][x+b]; equal to interpolating x then y exactly */
-        int32_t w00 = (256 - fx) * (256 - fy), w01 = fx * (256 - fy);
-        int32_t w10 = (256 - fx) * fy, w11 = fx * fy;
         int64_t bx = 0, by = 0;
         resid = 0;
         int x0 = x - r + ix, y0 = y - r + iy;
         if (x0 >= 0 && x0 + side < w && y0 >= 0 && y0 + side < h) {
-            const uint8_t *base = L->s1 + (size_t)y0 * w + x0;
-            int32_t acc[3];
-            /* constant sides let the compiler unroll and vectorise the default windows */
-            if (side == 9) lk_window(base, w, 9, t, gx, gy, fx, fy, acc, &resid);
-            else if (side == 7) lk_window(base, w, 7, t, gx, gy, fx, fy, acc, &resid);
-            else lk_window(base, w, side, t, gx, gy, fx, fy, acc, &resid);
+            int32_t acc[2];
+            lk_window(L->s1 + (size_t)y0 * w + x0, w, side, t, gx, gy, fx, fy, acc, &resid);
             bx = acc[0]; by = acc[1];
         } else {
+            /* w_ab = Q16 weight of S1[y+a][x+b]; equal to interpolating x then y exactly */
+            int32_t w00 = (256 - fx) * (256 - fy), w01 = fx * (256 - fy);
+            int32_t w10 = (256 - fx) * fy, w11 = fx * fy;
             for (int j = 0; j < side; ++j) {
                 int ya = clampi(y0 + j, 0, h - 1), yb = clampi(y0 + j + 1, 0, h - 1);
                 for (int i = 0; i < side; ++i) {
@@ -388,6 +450,13 @@ static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int
     ro->det = det; ro->trace = a11 + a22; ro->resid = resid;
 }
 
+static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int r, int iters,
+                   refine_out_t *ro) {
+    if (r == 4) refine_body(L, x, y, du, dv, 4, iters, ro);       /* the default 9x9 */
+    else if (r == 3) refine_body(L, x, y, du, dv, 3, iters, ro);  /* the 7x7 variant */
+    else refine_body(L, x, y, du, dv, r, iters, ro);
+}
+
 /* One level of reference.track for one point: candidates (eq. 4), best, parabola, refine. */
 static void track_level(const level_t *L, int x, int y, const params_t *p, int iters,
                         int32_t *du, int32_t *dv, int *n_cand, int *n_eval, refine_out_t *ro) {
@@ -395,7 +464,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     const int w = L->w, h = L->h;
     int32_t iu0 = floor_div256(*du + 128), iv0 = floor_div256(*dv + 128);
     size_t o0 = (size_t)y * w + x;
-    int32_t fx = L->ex0[o0], fy = L->ey0[o0];
+    int32_t fx = ex_at(L->s0, w, x, y), fy = ey_at(L->s0, h, w, x, y);
     int32_t et = 2 * ((int32_t)L->s1[(size_t)clampi(y + iv0, 0, h - 1) * w + clampi(x + iu0, 0, w - 1)]
                       - (int32_t)L->s0[o0]);
     uint8_t mask[GE_MAX * GE_MAX];
@@ -428,23 +497,23 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
             }
         mask[bi] = 1; list[0] = (int16_t)bi; count = 1;
     }
-    int16_t f0x[PATCH_MAX], f0y[PATCH_MAX], t4x[12] = {0}, t4y[12] = {0};
-    for (int j = 0; j < side; ++j) {
-        int yy = clampi(y - pr + j, 0, h - 1);
-        for (int i = 0; i < side; ++i) {
-            size_t o = (size_t)yy * w + clampi(x - pr + i, 0, w - 1);
-            f0x[j * side + i] = L->ex0[o]; f0y[j * side + i] = L->ey0[o];
-        }
-    }
+    /* the template (prev's features on the patch) and curr's features on every position
+       the extended grid's patches cover, one spare column so 3x3 rows read 4 lanes */
+    int16_t f0x[PATCH_MAX], f0y[PATCH_MAX], t3[24] = {0};
+    feature_window(L->s0, h, w, x - pr, y - pr, side, side, f0x, f0y);
     if (side == 3)
         for (int j = 0; j < 3; ++j)
-            for (int i = 0; i < 3; ++i) { t4x[4 * j + i] = f0x[3 * j + i]; t4y[4 * j + i] = f0y[3 * j + i]; }
+            for (int i = 0; i < 3; ++i) { t3[8 * j + i] = f0x[3 * j + i]; t3[8 * j + 4 + i] = f0y[3 * j + i]; }
+    const int cs = ge + side;  /* (ge - 1) + side columns are read, plus the spare */
+    int16_t c1x[(GE_MAX + 2 * MAX_PATCH_RADIUS + 1) * (GE_MAX + 2 * MAX_PATCH_RADIUS)];
+    int16_t c1y[(GE_MAX + 2 * MAX_PATCH_RADIUS + 1) * (GE_MAX + 2 * MAX_PATCH_RADIUS)];
+    feature_window(L->s1, h, w, x + iu0 - n - 1 - pr, y + iv0 - n - 1 - pr, cs, ge + side - 1, c1x, c1y);
     int32_t cost[GE_MAX * GE_MAX];
     /* the least cost, the first in raster order (the least k) on ties */
     int32_t bestcost = INT32_MAX; int bk = GE_MAX * GE_MAX;
     for (int c = 0; c < count; ++c) {
         int k = list[c], u = k % ge, v = k / ge;
-        cost[k] = patch_cost(L, x + iu0 + u - n - 1, y + iv0 + v - n - 1, pr, f0x, f0y, t4x, t4y);
+        cost[k] = patch_cost(c1x + v * cs + u, c1y + v * cs + u, cs, side, f0x, f0y, t3);
         if (cost[k] < bestcost || (cost[k] == bestcost && k < bk)) { bestcost = cost[k]; bk = k; }
     }
     int bu = bk % ge, bv = bk / ge;
@@ -453,7 +522,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     for (int q = 0; q < 4; ++q) {
         int uu = bu + nb[q][0], vv = bv + nb[q][1], k = vv * ge + uu;
         if (!mask[k]) {
-            cost[k] = patch_cost(L, x + iu0 + uu - n - 1, y + iv0 + vv - n - 1, pr, f0x, f0y, t4x, t4y);
+            cost[k] = patch_cost(c1x + vv * cs + uu, c1y + vv * cs + uu, cs, side, f0x, f0y, t3);
             ++extra;
         }
     }
@@ -494,6 +563,7 @@ static void median3x3(const int32_t *a, int h, int w, int32_t *out) {
         }
 }
 
+
 /* reference.compute; returns the number of points or -1 on allocation failure */
 KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, int h, int w,
                         const params_t *p, const int32_t *pts, int npts, int cap, outs_t *o) {
@@ -501,21 +571,18 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
     level_t lv[MAX_LEVELS];
     size_t total = 0;
     for (int k = 0; k < nl; ++k) total += (size_t)(h >> k) * (w >> k);
-    /* per level: s0, s1 (u8) and ex0, ey0, ex1, ey1 (i16); plus one i32 scratch and a half */
+    /* per level: s0, s1 (u8); plus one half-size frame; scratch rows (u16) */
     uint8_t *u8buf = malloc(2 * total + (size_t)h * w);
-    int16_t *i16buf = malloc(5 * total * sizeof(int16_t));
-    uint16_t *tmp = malloc((size_t)h * w * sizeof(uint16_t));
-    if (!u8buf || !i16buf || !tmp) { free(u8buf); free(i16buf); free(tmp); return -1; }
+    uint16_t *tmp = malloc(4 * ((size_t)w + 16) * sizeof(uint16_t));
+    if (!u8buf || !tmp) { free(u8buf); free(tmp); return -1; }
     uint8_t *half = u8buf + 2 * total;
-    int16_t *mag = i16buf + 4 * total;  /* strength of prev at every level */
-    size_t off = 0, lvoff[MAX_LEVELS];
+    size_t off = 0;
     for (int k = 0; k < nl; ++k) {
         int hk = h >> k, wk = w >> k;
         size_t sz = (size_t)hk * wk;
         level_t *L = &lv[k];
         L->h = hk; L->w = wk;
         L->s0 = u8buf + 2 * off; L->s1 = L->s0 + sz;
-        L->ex0 = i16buf + 4 * off; L->ey0 = L->ex0 + sz; L->ex1 = L->ey0 + sz; L->ey1 = L->ex1 + sz;
         if (k == 0) {
             smooth_u8(prev, hk, wk, L->s0, tmp);
             smooth_u8(curr, hk, wk, L->s1, tmp);
@@ -525,10 +592,6 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
             half_u8(lv[k - 1].s1, lv[k - 1].w, half, hk, wk, tmp);
             smooth_u8(half, hk, wk, L->s1, tmp);
         }
-        gradients(L->s0, hk, wk, L->ex0, L->ey0);
-        gradients(L->s1, hk, wk, L->ex1, L->ey1);
-        magnitude(L->ex0, L->ey0, sz, mag + off);
-        lvoff[k] = off;
         off += sz;
     }
     int np;
@@ -537,8 +600,8 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         for (int i = 0; i < np; ++i) { o->x[i] = pts[2 * i]; o->y[i] = pts[2 * i + 1]; }
     } else {
         int margin = (p->patch_radius > p->refine_radius ? p->patch_radius : p->refine_radius) + 1;
-        np = select_points(mag, h, w, p, margin, o->x, o->y, cap);
-        if (np < 0) { free(u8buf); free(i16buf); free(tmp); return -1; }
+        np = select_points(lv[0].s0, h, w, p, margin, o->x, o->y, cap);
+        if (np < 0) { free(u8buf); free(tmp); return -1; }
     }
     /* coarse levels: one point per grid cell, median-filtered (reference.track) */
     int G = p->grid_cell_px, gny = 0, gnx = 0;
@@ -552,17 +615,18 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
     for (int k = nl - 1; k >= 1; --k) {
         const level_t *L = &lv[k];
         int ny = (L->h + G - 1) / G, nx = (L->w + G - 1) / G, nc = ny * nx;
-        int32_t *u = malloc((size_t)nc * 4 * sizeof(int32_t));
-        if (!u) { free(grid_u); free(u8buf); free(i16buf); free(tmp); return -1; }
+        /* u, v, mu, mv (int32) and the cells' strengths (int16) */
+        int32_t *u = malloc((size_t)nc * 4 * sizeof(int32_t) + (size_t)nc * sizeof(int16_t));
+        if (!u) { free(grid_u); free(u8buf); free(tmp); return -1; }
         int32_t *v = u + nc, *mu = u + 2 * nc, *mv = u + 3 * nc;
         /* the cells' strongest pixels (reference.grid_points), band by band into mu/mv
            as scratch before the median needs them */
         int32_t *gbx = mu, *gby = mv;
-        int16_t *gbm = (int16_t *)tmp, *cm = gbm + nc;
-        uint16_t *cr = (uint16_t *)(cm + L->w);
+        int16_t *gbm = (int16_t *)(u + 4 * nc), *cm = (int16_t *)tmp, *m = cm + L->w;
+        uint16_t *cr = (uint16_t *)(m + L->w);
         for (int cy = 0; cy < ny; ++cy)
-            band_argmax(mag + lvoff[k], L->w, 0, L->w, cy * G, clampi((cy + 1) * G, 0, L->h), G,
-                        cm, cr, gbm + cy * nx, gbx + cy * nx, gby + cy * nx);
+            band_argmax(L->s0, L->h, L->w, 0, L->w, cy * G, clampi((cy + 1) * G, 0, L->h), G,
+                        cm, cr, m, gbm + cy * nx, gbx + cy * nx, gby + cy * nx);
         for (int c = 0; c < nc; ++c) {
             int bx = gbx[c], by = gby[c];
             int32_t du = 0, dv = 0;
@@ -595,7 +659,7 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         o->cand[i] = nc; o->eval[i] = ne;
     }
     free(grid_u);
-    free(u8buf); free(i16buf); free(tmp);
+    free(u8buf); free(tmp);
     return np;
 }
 
@@ -623,7 +687,7 @@ static ALWAYS_INLINE int32_t ssd_at(const uint8_t *s1, int h, int w, const int32
 KERNEL_ENTRY static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, int R, int pr,
                       const int32_t *pts, int np, int32_t *ou, int32_t *ov) {
     uint8_t *s = malloc(2 * (size_t)h * w);
-    uint16_t *tmp = malloc((size_t)h * w * sizeof(uint16_t));
+    uint16_t *tmp = malloc((size_t)w * sizeof(uint16_t));
     int ge = 2 * R + 3, side = 2 * pr + 1;
     int32_t *cost = malloc((size_t)ge * ge * sizeof(int32_t));
     if (!s || !tmp || !cost) { free(s); free(tmp); free(cost); return -1; }

@@ -79,7 +79,7 @@ def test_c_equals_reference_on_random_inputs(pair, params, data):
     assert_identical(params, prev, curr, points)
 
 
-@pytest.mark.parametrize("size", [(240, 320), (61, 97)])
+@pytest.mark.parametrize("size", [(480, 640), (240, 320), (61, 97)])  # VGA: the robot's largest frame
 @pytest.mark.parametrize("motion", [(0.35, -0.2), (6.2, -3.9)])
 def test_c_equals_reference_on_camera_sized_frames(size, motion):
     h, w = size
