@@ -33,7 +33,8 @@ class Guidance:
         self.drive = drive
         self.interaction = interaction
         half = drive.footprint_width_m / 2 + gc.clearance_margin_m
-        self.free = FreeRoving(gc, half, drive.footprint_length_m / 2, drive.footprint_width_m / 2 + gc.tight_margin_m)
+        self.free = FreeRoving(gc, half, drive.footprint_length_m / 2, drive.footprint_width_m / 2 + gc.tight_margin_m,
+                               drive.footprint_width_m / 2)
         self.pace = Pace(gc)
         self.limiter = DriveLimiter(gc, drive)
         self.sweep = BodySweep(drive.footprint_length_m, drive.footprint_width_m,
@@ -122,7 +123,10 @@ class Guidance:
         # the pace rises while the robot walks at it, or ramps up to it as commanded (only the
         # acceleration limit holds it back, which no push should be blamed on); not while an
         # obstacle, a turn or a safety stop holds it back
-        ramping = (self._pace_bound and self.limiter.v_mps > 0.0 and v_meas_mps >= 0.9 * self.limiter.v_mps)
+        # (the measured speed trails the command by the motors' lag while it accelerates)
+        trail_mps = gc.max_accel_mps2 * gc.ramp_lag_s
+        ramping = (self._pace_bound and self.limiter.v_mps > 0.0
+                   and v_meas_mps >= 0.9 * self.limiter.v_mps - trail_mps)
         self._pace_bound = False
         pace = self.pace.update(cane, dt, moving_at_pace=v_meas_mps >= 0.9 * self.pace.pace_mps or ramping)
         if pace <= 0.0:
@@ -311,9 +315,18 @@ class Guidance:
             # boxed in: neither the walk nor a turn on the spot is clear. Stand, and say so
             self._say("no safe way. stopping", PRIORITY_SAFETY, self._now_ns, "no-way")
             self._vibrate("stop", self._now_ns)
+        v_was = self.limiter.v_mps
         v, omega = self.limiter.step(v, omega, dt)
         if self.sweep.hits(self._obstacles, v, omega):      # the ramp still turns: stop the turn now
-            v, omega, _ = self.sweep.limit(self._obstacles, v, omega)
+            v_new, omega, _ = self.sweep.limit(self._obstacles, v, omega)
+            if v_new < v:
+                # the walk must stop too: at the braking limit, unless the braking distance
+                # itself sweeps the body into something (then a collision is otherwise certain)
+                v_brake = min(v, max(v_new, v_was - self.gc.max_decel_mps2 * dt))
+                stop_s = v_brake / (2 * self.gc.max_decel_mps2)
+                if v_brake > v_new and not self.sweep.hits(self._obstacles, v_brake, omega, stop_s):
+                    v_new = v_brake
+            v = v_new
             self.limiter.reset(v, omega)
             limited = True
         if limited:

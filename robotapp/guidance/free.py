@@ -11,7 +11,8 @@ import numpy as np
 
 
 def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float, front_m: float,
-                gap_m: float = np.inf, blind_m: float = 0.0, strips: int = 1) -> float:
+                gap_m: float = np.inf, blind_m: float = 0.0, strips: int = 1,
+                edge_m: tuple[float, float] | None = None) -> float:
     """How far ahead of the front the floor was seen free along a straight path at heading_rad.
     The path is cut into `strips` lanes side by side; each lane is free to its farthest floor
     point, and the least lane wins: a bare wall across the path at a slant hides the floor
@@ -20,7 +21,11 @@ def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float
     under the camera's view, excepted): a wall with floor remembered beyond it (seen earlier
     through a door, from another place) leaves such a band. The gaps are taken across the
     whole width, not per lane: a lane is about one memory cell wide, and floor texture
-    sparse enough to leave two cells empty in a row is common where nothing stands."""
+    sparse enough to leave two cells empty in a row is common where nothing stands.
+    edge_m = (inner, outer): two more lanes, the strips inner..outer off the path's centre
+    line on each side (just beyond the body's edges), each free no farther than its farthest
+    floor point too. A bare wall alongside, nearer than outer, leaves no floor there (it hides
+    what is behind it, and a lane across the whole width still has floor on its inner part)."""
     if len(free_points) == 0:
         return 0.0
     c, s = math.cos(heading_rad), math.sin(heading_rad)
@@ -35,6 +40,14 @@ def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float
     np.maximum.at(farthest, lane, ahead)
     if not np.isfinite(farthest).all():
         return 0.0                         # a lane with no floor seen: that side is unknown
+    if edge_m is not None:
+        inner, outer = edge_m
+        ahead_all = along > 0
+        for side in (1.0, -1.0):
+            sel = ahead_all & (side * lat >= inner) & (side * lat < outer)
+            if not sel.any():
+                return 0.0                 # floor beside the body's edge unseen: a wall may run along it
+            farthest = np.append(farthest, along[sel].max())
     a = np.sort(ahead)
     edges = np.concatenate([[min(blind_m, a[0])], a])
     cut = np.nonzero(np.diff(edges) > gap_m)[0]
@@ -100,10 +113,13 @@ class Choice:
 
 
 class FreeRoving:
-    def __init__(self, gc, half_width_m: float, front_m: float, tight_half_width_m: float | None = None):
+    def __init__(self, gc, half_width_m: float, front_m: float, tight_half_width_m: float | None = None,
+                 body_half_width_m: float | None = None):
         self.gc = gc
         self.half_width_m = half_width_m
         self.tight_half_width_m = half_width_m if tight_half_width_m is None else min(half_width_m, tight_half_width_m)
+        # the floor just beyond the body's edges, as wide as the clearance margin, must be seen free too
+        self.edge_m = None if body_half_width_m is None else (body_half_width_m, body_half_width_m + gc.clearance_margin_m)
         self.front_m = front_m
         self._filtered: np.ndarray | None = None
         self._current: float | None = None      # the avoidance angle chosen last (robot frame)
@@ -126,7 +142,7 @@ class FreeRoving:
             return self.gc.unknown_clearance_m
         gc = self.gc
         return seen_free_m(free_points, heading_rel_rad, self.tight_half_width_m, self.front_m, gc.free_gap_m,
-                           gc.free_blind_m, gc.free_lanes) + gc.free_beyond_m
+                           gc.free_blind_m, gc.free_lanes, self.edge_m) + gc.free_beyond_m
 
     def looked(self, percept, headings_rad: np.ndarray) -> np.ndarray:
         """Which headings the camera sees texture along (flow vectors within half a heading

@@ -20,6 +20,7 @@ class GuideConfig:
     mode: str = setting("free", doc="guidance mode at start: free | corridor")
     # pace from the cane (seed 000 section 1)
     pace_rate_mps2: float = setting(0.5, gt=0, doc="pace change per second while a limit switch is closed")
+    ramp_lag_s: float = setting(0.2, ge=0, doc="while ramping up, the measured speed may trail the command by the acceleration over this long (the motors' lag)")
     pace_step_mps: float = setting(0.1, gt=0, doc="pace change of a spoken 'faster' or 'slower'")
     # free roving (seed 000 section 3.2)
     sections: int = setting(7, ge=3, le=31, doc="sections of the safety histogram, one avoidance angle each")

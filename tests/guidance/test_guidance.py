@@ -295,3 +295,49 @@ def test_a_held_turn_does_not_walk_on_into_what_the_turn_avoided():
     d = g._out(0.26, -0.3, 1 / 30, "free")
     assert d.v_mps == 0.0 and d.omega_rps == 0.0 and "turn held" in d.reason
     assert any("no safe way" in t for t in ear.said) and "stop" in ear.buzz
+
+
+def test_a_bare_wall_alongside_within_the_margin_is_not_free_floor():
+    # a bare wall (no vectors, nothing in the obstacle memory) runs along the left of the way,
+    # a few cm beyond the body's edge: the floor is seen up to it (memory cells average their
+    # points, so the last ones lie short of the wall), every lane across the path still has
+    # floor, but the strip just beyond the body's edge has none. Straight on is not seen
+    # free; the robot heads away from the wall, and walks on straight where the wall stands
+    # beyond the clearance margin.
+    body_half = DRIVE.footprint_width_m / 2
+    def floor_to_wall(last_floor_y):
+        pts = floor(3.0, 0.05, 1.0)
+        return pts[pts[:, 1] < last_floor_y]
+    g = Guidance(GC, DRIVE, (320, 240))
+    near = floor_to_wall(body_half - 0.01)
+    assert g.free.seen(near, 0.0) == GC.free_beyond_m
+    p = percept([])
+    p.free_points = near
+    c = g.free.choose(p, 0.0, 0.0, 0.6)
+    assert c.safe and c.heading_rel_rad < 0.0
+    far = floor_to_wall(body_half + GC.clearance_margin_m + 0.1)
+    assert g.free.seen(far, 0.0) > 2.0
+    g2 = Guidance(GC, DRIVE, (320, 240))
+    p2 = percept([])
+    p2.free_points = far
+    assert g2.free.choose(p2, 0.0, 0.0, 0.6).heading_rel_rad == 0.0
+
+
+def test_a_held_walk_brakes_at_the_limit_unless_braking_would_hit():
+    # walking at 0.45 m/s and turning right, a wall ahead-left the arc would sweep into: the
+    # walk stops at the braking limit (the stopping distance is clear), not in one tick
+    front = DRIVE.footprint_length_m / 2
+    wall_ahead = np.array([(front + GC.sweep_margin_m + 0.22, y) for y in np.linspace(-0.1, 0.6, 30)])
+    dt = 1 / 30
+    g = Guidance(GC, DRIVE, (320, 240))
+    g._obstacles = wall_ahead
+    g.limiter.reset(0.45, -0.3)
+    d = g._out(0.45, -0.3, dt, "free")
+    assert math.isclose(d.v_mps, 0.45 - GC.max_decel_mps2 * dt, rel_tol=1e-6) and "turn held" in d.reason
+    assert not g.sweep.hits(wall_ahead, d.v_mps, d.omega_rps, d.v_mps / (2 * GC.max_decel_mps2))
+    # the same wall within the braking distance: a collision is otherwise certain, it stops now
+    near = np.array([(front + GC.sweep_margin_m + 0.02, y) for y in np.linspace(-0.1, 0.6, 30)])
+    g2 = Guidance(GC, DRIVE, (320, 240))
+    g2._obstacles = near
+    g2.limiter.reset(0.45, -0.3)
+    assert g2._out(0.45, -0.3, dt, "free").v_mps == 0.0
