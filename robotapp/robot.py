@@ -50,6 +50,10 @@ class MotionCommand:
 ZERO = MotionCommand(0.0, 0.0, "hold")
 
 
+# latched faults that mean the robot touched something (safety.py's cause codes)
+CONTACT_CAUSES = frozenset({"bump", "wheel-stall"})
+
+
 class GuideRobot:
     def __init__(self, hal: Hal, config: BoardConfig):
         self.hal = hal
@@ -203,6 +207,10 @@ class GuideRobot:
                     self.emit("cleared", causes=cleared)
                 ia.vibrate("ack", now, again=True)
                 ia.say("going", PRIORITY_NAVIGATION, now, key="user-go")
+                if CONTACT_CAUSES & set(cleared):
+                    # it ran into something it did not see (a bare wall, glass): straight on is
+                    # into it again, and the way it came was walked, so it turns back first
+                    self.guidance.turn("around", self.perception.pose_now(now)[2], now)
             elif name in ("stop", "wait"):
                 self.wants_guiding = False
                 self.stop_reason = "you said stop" if name == "stop" else "you said wait"

@@ -22,3 +22,35 @@ def test_mock_robot_guides_after_go_and_stops_on_grip_release():
     late = [c for t, c in hal.drive.commands if t > t0 + 4600 * MS]
     assert late and all(c == (0.0, 0.0) for c in late)
     hal.close()
+
+
+def test_after_a_bump_go_turns_the_robot_around_before_it_walks_on():
+    """A contact it did not see coming (a bare wall, glass): when the user says go, walking
+    straight on would hit it again, so the robot turns back the way it came, and says so."""
+    import dataclasses
+    import math
+    config = load_board("mock")
+    hal = build_hal(config.devices, config.path)
+    app = App(hal, config)
+    t0 = hal.clock.now_ns()
+    hal.speech_in.say(t0 + 100 * MS, "go")
+    hal.speech_in.say(t0 + 2500 * MS, "go")
+    read = hal.gyro.read
+
+    def bumped():                          # one sample of a hard knock at 1.5 s
+        s = read()
+        if s is not None and t0 + 1500 * MS <= s.t_ns < t0 + 1540 * MS:
+            return dataclasses.replace(s, accel_mps2=(40.0, 0.0, 9.81))
+        return s
+    hal.gyro.read = bumped
+    app.run(77, close_hal=False)          # to just after the second go (2.53 s)
+    robot = app.robot
+    events = [(e["kind"], e.get("causes")) for e in robot.events]
+    assert any(k == "cleared" and "bump" in c for k, c in events), events
+    # the mock's gyro does not turn with the wheels, so the test stops at the decision: a
+    # turn on the spot, half a circle from where it faces
+    g = robot.guidance
+    heading = robot.perception.pose_now(robot.now_ns)[2]
+    assert g._spin and abs(abs(math.remainder(g.goal_heading_rad - heading, 2 * math.pi)) - math.pi) < 0.2
+    assert "turning around" in [m.text for m in robot.interaction._queue] + hal.speech_out.texts()
+    hal.close()
