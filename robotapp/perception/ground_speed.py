@@ -225,8 +225,12 @@ class FloorGeometry:
     def metres_per_px(self, pts_px: np.ndarray) -> np.ndarray:
         """Largest singular value of d(floor)/d(pixel) at each point: how far a one-pixel
         tracking error moves the floor point (its standard deviation scales with this)."""
+        return self.floor_and_metres_per_px(pts_px)[2]
+
+    def floor_and_metres_per_px(self, pts_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """to_floor and metres_per_px of the same points, sharing the floor points."""
         pts = np.asarray(pts_px, np.float64).reshape(-1, 2)
-        g0, _ = self.to_floor(pts)
+        g0, down = self.to_floor(pts)
         gx, _ = self.to_floor(pts + (0.5, 0.0))
         gy, _ = self.to_floor(pts + (0.0, 0.5))
         J = np.stack(((gx - g0) * 2, (gy - g0) * 2), axis=2)   # (N, 2, 2)
@@ -234,7 +238,7 @@ class FloorGeometry:
         J[bad] = 0.0
         out = np.linalg.norm(J.reshape(-1, 4), axis=1) / math.sqrt(2) * np.sqrt(1 + _anisotropy(J))
         out[bad] = np.nan
-        return out
+        return g0, down, out
 
     def floor_mask(self, max_range_m: float, border_px: int) -> np.ndarray:
         h, w = self.info.height, self.info.width
@@ -320,6 +324,8 @@ class GroundSpeedEstimator:
         self.role = role
         self.geometry = FloorGeometry(camera_settings)
         self.mask = self.geometry.floor_mask(cfg.max_range_m, max(cfg.border_px, cfg.window_px // 2 + 1))
+        # Every 7th floor pixel, in raster order: the sample that sets a key frame's contrast stretch.
+        self._mask_sample = np.flatnonzero(self.mask.ravel() > 0)[::7]
         if int(self.mask.sum()) == 0:
             raise ValueError(f"the {role} camera sees no floor within {cfg.max_range_m} m "
                              f"(pitch {camera_settings.pitch_down_deg} deg, height {camera_settings.mount_height_m} m)")
@@ -346,6 +352,7 @@ class GroundSpeedEstimator:
         self._key_floor = None         # (N, 2) floor points, robot frame at key time
         self._key_w = None             # (N,) inverse-variance weights
         self._key_mpp = None           # (N,) metres per pixel
+        self._key_mpp_median = math.nan   # their median: the slope window's px scale
         self._key_t_ns = 0
         self._key_yaw_rad = 0.0        # gyro yaw integrated since the key frame
         # Robot positions (t_s, x_m, y_m) in the current key frame's robot axes.
@@ -401,7 +408,7 @@ class GroundSpeedEstimator:
         enc_ok = encoder_speed_mps is not None and math.isfinite(encoder_speed_mps)
         self._hist.append((t_ns / 1e9, float(t_vec[0]), float(t_vec[1])))
         self._enc_hist.append(float(encoder_speed_mps) if enc_ok else math.nan)
-        fit = self._slope(float(np.median(self._key_mpp)))
+        fit = self._slope(self._key_mpp_median)
         if fit is None:
             return None
         v_key, t_mid_s, n_win, changed = fit
@@ -484,7 +491,7 @@ class GroundSpeedEstimator:
 
     def _set_key(self, f: np.ndarray, t_ns: int) -> bool:
         cfg = self.config
-        sub = f[self.mask > 0][::7]
+        sub = f.ravel()[self._mask_sample]
         mean, std = float(sub.mean()), max(float(sub.std()), 1e-3)
         self._gain = min(8.0, 127.0 / (4.0 * std))
         self._offset = 128.0 - self._gain * mean
@@ -499,22 +506,23 @@ class GroundSpeedEstimator:
             self._key_pts = None
             return False
         pts = pts.astype(np.float32)
-        floor, ok = self.geometry.to_floor(pts.reshape(-1, 2))
-        mpp = self.geometry.metres_per_px(pts.reshape(-1, 2))
+        floor, ok, mpp = self.geometry.floor_and_metres_per_px(pts.reshape(-1, 2))
         ok &= np.isfinite(mpp) & (mpp > 0)
         self._key_pts = pts[ok]
         self._key_floor = floor[ok]
         self._key_mpp = mpp[ok]
+        self._key_mpp_median = float(np.median(self._key_mpp)) if len(self._key_mpp) else math.nan
         self._key_w = 1.0 / mpp[ok] ** 2
         return len(self._key_pts) >= cfg.min_features
 
     def _rekey(self, img: np.ndarray, t_ns: int, t_vec: np.ndarray, phi: float) -> None:
         c, s = math.cos(phi), math.sin(phi)
         R = np.array([[c, -s], [s, c]])
-        hist = collections.deque(maxlen=self._hist.maxlen)
-        for t_s, x, y in self._hist:
-            p = R.T @ (np.array([x, y]) - t_vec)   # old-key position -> new-key axes
-            hist.append((t_s, float(p[0]), float(p[1])))
+        # Old-key positions -> new-key axes, R^T (p - t) row-wise (as (p - t) @ R, all rows at once).
+        arr = np.array(self._hist, dtype=np.float64).reshape(-1, 3)
+        p = (arr[:, 1:3] - t_vec) @ R
+        hist = collections.deque(zip(arr[:, 0].tolist(), p[:, 0].tolist(), p[:, 1].tolist()),
+                                 maxlen=self._hist.maxlen)
         if self._v_pred is not None:
             self._v_pred = R.T @ self._v_pred
         enc = self._enc_hist
@@ -553,18 +561,23 @@ class GroundSpeedEstimator:
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self._key_img, pyr, self._key_pts, guess.copy(),
                                              winSize=win, maxLevel=cfg.pyramid_levels,
                                              criteria=self._lk_criteria, flags=flags)
+        h, w = img.shape
+        p1f = p1.reshape(-1, 2)
+        m = cfg.window_px // 2 + 1
+        ok = (st.ravel() == 1) & (p1f[:, 0] >= m) & (p1f[:, 0] < w - m) & (p1f[:, 1] >= m) & (p1f[:, 1] < h - m)
+        if ok.sum() < cfg.min_features:
+            return None
         # Forward-backward check: a point that does not track back to where it started is
-        # occluded, left the view, or locked onto the wrong texture.
-        p0b, stb, _ = cv2.calcOpticalFlowPyrLK(pyr, self._key_img, p1, self._key_pts.copy(),
+        # occluded, left the view, or locked onto the wrong texture. LK tracks each point on
+        # its own, so only the points still in play are tracked back.
+        sel = np.flatnonzero(ok)
+        key_sel = self._key_pts[sel]
+        p0b, stb, _ = cv2.calcOpticalFlowPyrLK(pyr, self._key_img, p1[sel], key_sel.copy(),
                                                winSize=win, maxLevel=cfg.pyramid_levels,
                                                criteria=self._lk_criteria,
                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-        h, w = img.shape
-        p1f = p1.reshape(-1, 2)
-        fb = np.linalg.norm(p0b.reshape(-1, 2) - self._key_pts.reshape(-1, 2), axis=1)
-        m = cfg.window_px // 2 + 1
-        ok = (st.ravel() == 1) & (stb.ravel() == 1) & (fb < cfg.fb_max_px) \
-            & (p1f[:, 0] >= m) & (p1f[:, 0] < w - m) & (p1f[:, 1] >= m) & (p1f[:, 1] < h - m)
+        fb = np.linalg.norm(p0b.reshape(-1, 2) - key_sel.reshape(-1, 2), axis=1)
+        ok[sel] = (stb.ravel() == 1) & (fb < cfg.fb_max_px)
         if ok.sum() < cfg.min_features:
             return None
         g1, down = self.geometry.to_floor(p1f[ok])

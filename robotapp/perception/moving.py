@@ -387,7 +387,9 @@ def _rate_change_rps(frames) -> float:
 
 def _sym2_inv(a, b, c):
     """Inverse of [[a, b], [b, c]] elementwise: (a', b', c'), det."""
-    det = np.maximum(a * c - b * b, 1e-12)
+    det = a * c
+    det -= b * b
+    np.maximum(det, 1e-12, out=det)
     idet = 1.0 / det
     return c * idet, -b * idet, a * idet, det
 
@@ -636,7 +638,8 @@ class MovingObjectDetector:
         roi = self._border & (rho_hi > 0) & (Z > p.floor_height_m) & (rng2 < np.float32(p.max_range_m ** 2))
         # where the static prediction leaves the base image (the view's entering edge while
         # turning, the bottom rows while driving) the measured flow has nothing to match
-        roi &= self._inside(u0, v0) & self._inside(u1, v1)
+        inside = self._inside(u0, v0) & self._inside(u1, v1)
+        roi &= inside
         roi &= ~self._tall_cells(X, Y, Z, roi)
         mask = roi & (d2 > np.float32(p.gate_chi2))
         mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
@@ -651,7 +654,7 @@ class MovingObjectDetector:
             # per column, the lowest row the view can show a moving object in: the border, the
             # rows whose static prediction leaves the base image, and the band near the bottom
             # that the ROI takes for floor height at that row's nearest depth bound
-            view = self._border & self._inside(u0, v0) & self._inside(u1, v1)
+            view = self._border & inside
             vb = np.where(view, self._row, -1).max(axis=0)
             zb = 1.0 / np.maximum(rho_hi[np.clip(vb, 0, g.height - 1), np.arange(g.width)], np.float32(1e-6))
             above = view & (np.float32(g.mount_m[2]) + g.ray_r32[2] * zb[None, :] > np.float32(p.floor_height_m))
@@ -728,33 +731,54 @@ class MovingObjectDetector:
     def _gate(self, mu, mv, ca, cb, cc, A, t, dA, dT, rho_lo, rho_hi, srho):
         """Eq. 10 against the nearest static prediction: the segment x(rho), rho in [lo, hi]
         (a point where lo = hi), in the metric of C = Sigma_p + Sigma_v at the segment's middle
-        (eq. 2: egomotion and depth terms, analytic). Returns d^2 and the two end points."""
+        (eq. 2: egomotion and depth terms, analytic). Returns d^2 and the two end points.
+        The per-pixel arithmetic runs in place in a few float32 buffers (it is this detector's
+        hottest loop); each value is the same sequence of float32 operations as written out
+        in the comments."""
         g = self.geom
         fx, fy = np.float32(g.fx), np.float32(g.fy)
-        u0, v0, _, _, _ = g.project_fast(A[0] + rho_lo * t[0], A[1] + rho_lo * t[1], A[2] + rho_lo * t[2])
+        mul, add, sub = np.multiply, np.add, np.subtract
+        u0, v0, iz0, x0, y0 = g.project_fast(A[0] + rho_lo * t[0], A[1] + rho_lo * t[1], A[2] + rho_lo * t[2])
         point = rho_hi is rho_lo
         if point:
+            # the middle of the segment is its one point: its projection is the end point's
             u1, v1 = u0, v0
+            rho_m, iz, xp, yp = rho_lo, iz0, x0, y0
         else:
             u1, v1, _, _, _ = g.project_fast(A[0] + rho_hi * t[0], A[1] + rho_hi * t[1], A[2] + rho_hi * t[2])
-        rho_m = rho_lo if point else np.float32(0.5) * (rho_lo + rho_hi)
-        a2 = A[2] + rho_m * t[2]
-        iz = 1.0 / np.maximum(a2, np.float32(1e-6))
-        xp = (A[0] + rho_m * t[0]) * iz
-        yp = (A[1] + rho_m * t[1]) * iz
+            rho_m = np.float32(0.5) * (rho_lo + rho_hi)
+            a2 = A[2] + rho_m * t[2]
+            iz = 1.0 / np.maximum(a2, np.float32(1e-6))
+            xp = (A[0] + rho_m * t[0]) * iz
+            yp = (A[1] + rho_m * t[1]) * iz
         su, sv_ = fx * iz, fy * iz
-        # the depth term: da/drho = t, times sigma_rho
-        du = su * (t[0] - xp * t[2]) * srho
-        dv = sv_ * (t[1] - yp * t[2]) * srho
-        a, b, c = ca + du * du, cb + du * dv, cc + dv * dv
+        # the depth term: da/drho = t, times sigma_rho: du = su (t0 - xp t2) srho, dv alike
+        du = su * (t[0] - xp * t[2])
+        mul(du, srho, out=du)
+        dv = sv_ * (t[1] - yp * t[2])
+        mul(dv, srho, out=dv)
+        tmp = du * du
+        a = ca + tmp                                   # a = ca + du du
+        mul(du, dv, out=tmp)
+        b = cb + tmp                                   # b = cb + du dv
+        mul(dv, dv, out=tmp)
+        c = cc + tmp                                   # c = cc + dv dv
+        d0, d1, d2_ = np.empty_like(a), np.empty_like(a), np.empty_like(a)
         for dAk, dtk in zip(dA, dT):
-            if dAk is None:
-                d0, d1, d2_ = rho_m * dtk[0], rho_m * dtk[1], rho_m * dtk[2]
-            else:
-                d0, d1, d2_ = dAk[0] + rho_m * dtk[0], dAk[1] + rho_m * dtk[1], dAk[2] + rho_m * dtk[2]
-            du = su * (d0 - xp * d2_)
-            dv = sv_ * (d1 - yp * d2_)
-            a, b, c = a + du * du, b + du * dv, c + dv * dv
+            # d_i = dAk_i + rho_m dtk_i (dAk absent: rho_m dtk_i); du = su (d0 - xp d2), dv = sv (d1 - yp d2)
+            for k, dk in enumerate((d0, d1, d2_)):
+                mul(rho_m, dtk[k], out=dk)
+                if dAk is not None:
+                    add(dAk[k], dk, out=dk)
+            mul(xp, d2_, out=du)
+            sub(d0, du, out=du)
+            mul(su, du, out=du)
+            mul(yp, d2_, out=dv)
+            sub(d1, dv, out=dv)
+            mul(sv_, dv, out=dv)
+            add(a, mul(du, du, out=tmp), out=a)        # a += du du, b += du dv, c += dv dv
+            add(b, mul(du, dv, out=tmp), out=b)
+            add(c, mul(dv, dv, out=tmp), out=c)
         ia, ib, ic, _ = _sym2_inv(a, b, c)
         ru, rv = mu - u0, mv - v0
         if not point:

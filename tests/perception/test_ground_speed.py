@@ -293,3 +293,22 @@ def test_a_speed_step_restarts_the_fit_and_the_stated_latency_stays_after_it(san
     # before it, a second into the run at 0.09 px per frame: the mean is right
     before = np.array([g.speed_mps for g in out[30:step] if g is not None])
     assert abs(before.mean() - v1) / v1 < 0.03
+
+
+def test_a_new_key_re_expresses_the_position_history_as_the_old_per_row_formula(sand_renderer):
+    """_rekey turns every stored position into the new key's axes at once; each must be
+    R^T (p - t) exactly as one position alone would give it (the slope window runs on it)."""
+    est = GroundSpeedEstimator(DOWN)
+    est.update(frame(0, sand_renderer.render(0.0, 0.0)))
+    rng = np.random.default_rng(5)
+    hist = [(0.1 * i, float(x), float(y)) for i, (x, y) in enumerate(rng.normal(0, 0.3, (40, 2)))]
+    est._hist.clear()
+    est._hist.extend(hist)
+    t_vec, phi = np.array([0.031, -0.012]), 0.07
+    img = est._prepare(frame(1, sand_renderer.render(0.01, 0.0)))
+    est._rekey(img, frame(1, img).t_ns, t_vec, phi)
+    c, s = math.cos(phi), math.sin(phi)
+    R = np.array([[c, -s], [s, c]])
+    want = [(t, *map(float, R.T @ (np.array([x, y]) - t_vec))) for t, x, y in hist]
+    assert list(est._hist) == want
+    assert est._hist.maxlen == 256

@@ -391,3 +391,30 @@ def test_a_person_who_walks_out_of_the_view_is_predicted_for_guidance():
     from robotapp.perception.moving_stage import predict_unseen
     later = predict_unseen(best, 1.0, 0.3, 0.0, 0.0, MovingParams().unseen_accel_sigma_mps2)
     assert np.linalg.eigvalsh(later.position_cov_m2 - best.position_cov_m2).min() > 0
+
+
+def test_the_point_gate_equals_the_segment_gate_of_zero_length():
+    """_gate takes a shortcut when the depth is one value (lo is hi): the segment's middle is
+    its end, whose projection it reuses. A segment of zero length (a copy of the same depth)
+    goes the general way and must give the same d^2 to the bit."""
+    world = World(cylinders=[Cylinder(3.0, 0.2, 0.3, vy_mps=-1.2)])
+    det = MovingObjectDetector(CAM.info(), CAM.settings(), MovingParams(scale=1.0))
+    rng = np.random.default_rng(3)
+    prev = render(world, CAM, 0.0, (0.0, 0.0, 0.0), rng=rng)[0]
+    img = render(world, CAM, DT, (0.03, 0.0, 0.01), rng=rng)[0]
+    det.update(prev, img, Egomotion(0.9, 0.3, DT, 0.02, 0.005))
+    g = det.geom
+    motion = PlanarMotion.compose([Egomotion(0.9, 0.3, DT, 0.02, 0.005)], 0.02, 0.005)
+    R, t = g.camera_motion(motion)
+    A = g.rotated_rays(R)
+    _, mu, mv = det.derotated_flow(img, prev, A)
+    ca, cb, cc = det.gradient_covariance(img)
+    dA, dT = det._ego_generators(motion, R, t)
+    rho = g.rho_floor32
+    srho = np.float32(0.03) * rho
+    t32 = t.astype(np.float32)
+    d2_point, e0, e1 = det._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho, rho, srho)
+    d2_seg, f0, f1 = det._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho, rho.copy(), srho)
+    assert np.array_equal(d2_point, d2_seg)
+    assert np.array_equal(e0[0], f1[0]) and np.array_equal(e1[1], f0[1])
+    assert np.isfinite(d2_point).all() and (d2_point >= 0).all()
