@@ -80,6 +80,7 @@ static int64_t isqrt64(int64_t n) {
     defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
 #define HAVE_VECTOR_EXT 1
 typedef int16_t v8i16 __attribute__((vector_size(16)));
+typedef uint16_t v8u16 __attribute__((vector_size(16)));
 typedef int32_t v8i32 __attribute__((vector_size(32)));
 typedef uint64_t v2u64 __attribute__((vector_size(16)));
 typedef uint8_t v16u8 __attribute__((vector_size(16)));
@@ -94,38 +95,128 @@ static ALWAYS_INLINE v8i16 load8_u8(const uint8_t *p) {
 }
 #endif
 
-/* reference.smooth_u8. The binomial is separable and exact in integers, so the kernel
-   sums vertically first (u8 rows -> one u16 row, <= 4 x 255) and then horizontally
-   (<= 16 x 255): the same values as the reference's horizontal-then-vertical order, with
-   one row of scratch (row: w uint16) instead of a frame, so the pass stays in cache.
-   Whole-frame loops index with size_t: Python builds with -fwrapv, under which int
-   index arithmetic may wrap and the compiler will not vectorise. */
-static void smooth_u8(const uint8_t *restrict src, int h, int w, uint8_t *restrict dst,
-                      uint16_t *restrict row) {
-    for (int y = 0; y < h; ++y) {
-        const uint8_t *a = src + (size_t)(y > 0 ? y - 1 : 0) * w;
-        const uint8_t *b = src + (size_t)y * w;
-        const uint8_t *c = src + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
-        uint8_t *restrict d = dst + (size_t)y * w;
-        for (size_t x = 0; x < (size_t)w; ++x) row[x] = (uint16_t)(a[x] + 2 * b[x] + c[x]);
-        if (w == 1) { d[0] = (uint8_t)((4 * row[0] + 8) >> 4); continue; }
-        d[0] = (uint8_t)((3 * row[0] + row[1] + 8) >> 4);
-        for (size_t x = 1; x + 1 < (size_t)w; ++x)
-            d[x] = (uint8_t)((uint16_t)(row[x - 1] + 2 * row[x] + row[x + 1] + 8) >> 4);
-        d[w - 1] = (uint8_t)((row[w - 2] + 3 * row[w - 1] + 8) >> 4);
+/* reference.smooth_u8 and half_u8, fused per row. The binomial is separable and exact in
+   integers (<= 16 x 255), so each source row is filtered horizontally once into a ring of
+   three u16 rows (<= 4 x 255), and each output row is the vertical [1 2 1] of the ring:
+   the same values as the reference. A coarser level's source row is made on the fly from
+   two rows of the finer smoothed level (half_row), so no half-size frame is stored and
+   each row is read once. Whole-row loops index with size_t: Python builds with -fwrapv,
+   under which int index arithmetic may wrap and the compiler will not vectorise. */
+#ifdef HAVE_VECTOR_EXT
+typedef uint16_t v16u16 __attribute__((vector_size(32)));
+#endif
+
+/* The horizontal [1 2 1] of row r (replicated border), u8 -> u16 (<= 4 x 255), into a
+   ring row o of RING_ROW(w) entries. Vector layout (w >= 34): chunk c covers pixels
+   [s_c, s_c + 32) with s_c = min(1 + 32 c, w - 33) (the last one overlaps its neighbour:
+   the same values) and fills o[32 c, 32 c + 32): 16 lanes for its even pixels, then 16 for
+   its odd ones. Reading 32 bytes as 16 u16 lanes gives the even pixel in the low byte and
+   the odd one in the high byte (little-endian), so the taps need no shuffle, and the
+   vertical pass packs even | odd << 8 straight back into pixel order. The border pixels
+   0 and w - 1 go to o[32 n] and o[32 n + 1]. Without vectors (or w < 34): o[x], plain. */
+#define RING_ROW(w) ((size_t)(w) + 48)
+static inline int smooth_chunks(int w) {
+#ifdef HAVE_VECTOR_EXT
+    return w >= 34 ? (w - 2 + 31) / 32 : 0;
+#else
+    (void)w;
+    return 0;
+#endif
+}
+static inline size_t chunk_start(int c, int w) { return (size_t)(1 + 32 * c < w - 33 ? 1 + 32 * c : w - 33); }
+
+static void hsmooth_row(const uint8_t *restrict r, int w, uint16_t *restrict o) {
+    int nch = smooth_chunks(w);
+    if (w == 1) { o[0] = (uint16_t)(4 * r[0]); return; }
+#ifdef HAVE_VECTOR_EXT
+    if (nch) {
+        for (int c = 0; c < nch; ++c) {
+            const uint8_t *q = r + chunk_start(c, w);
+            v16u16 A, B, C;  /* bytes q-1.., q.., q+1.. */
+            memcpy(&A, q - 1, 32); memcpy(&B, q, 32); memcpy(&C, q + 1, 32);
+            v16u16 be = B & 255, bo = B >> 8;  /* q[2i], q[2i+1] */
+            v16u16 E = (A & 255) + (be << 1) + bo, O = be + (bo << 1) + (C >> 8);
+            memcpy(o + 32 * c, &E, 32); memcpy(o + 32 * c + 16, &O, 32);
+        }
+        o[32 * nch] = (uint16_t)(3 * r[0] + r[1]);
+        o[32 * nch + 1] = (uint16_t)(r[w - 2] + 3 * r[w - 1]);
+        return;
+    }
+#endif
+    (void)nch;
+    o[0] = (uint16_t)(3 * r[0] + r[1]);
+    for (size_t x = 1; x + 1 < (size_t)w; ++x) o[x] = (uint16_t)(r[x - 1] + 2 * r[x] + r[x + 1]);
+    o[w - 1] = (uint16_t)(r[w - 2] + 3 * r[w - 1]);
+}
+
+/* one output row: (a + 2 b + c + 8) >> 4 of three ring rows (hsmooth_row's layout) */
+static void vsmooth_row(const uint16_t *a, const uint16_t *b, const uint16_t *c, int w,
+                        uint8_t *restrict d) {
+    int nch = smooth_chunks(w);
+#ifdef HAVE_VECTOR_EXT
+    if (nch) {
+        for (int k = 0; k < nch; ++k) {
+            v16u16 ae, ao, be, bo, ce, co;
+            memcpy(&ae, a + 32 * k, 32); memcpy(&ao, a + 32 * k + 16, 32);
+            memcpy(&be, b + 32 * k, 32); memcpy(&bo, b + 32 * k + 16, 32);
+            memcpy(&ce, c + 32 * k, 32); memcpy(&co, c + 32 * k + 16, 32);
+            v16u16 e = (ae + (be << 1) + ce + 8) >> 4, o = (ao + (bo << 1) + co + 8) >> 4;
+            v16u16 px = e | (o << 8);  /* <= 255 each: bytes even, odd */
+            memcpy(d + chunk_start(k, w), &px, 32);
+        }
+        size_t i = 32 * (size_t)nch;
+        d[0] = (uint8_t)((a[i] + 2 * b[i] + c[i] + 8) >> 4);
+        d[w - 1] = (uint8_t)((a[i + 1] + 2 * b[i + 1] + c[i + 1] + 8) >> 4);
+        return;
+    }
+#endif
+    (void)nch;
+    for (size_t x = 0; x < (size_t)w; ++x) d[x] = (uint8_t)((a[x] + 2 * b[x] + c[x] + 8) >> 4);
+}
+
+/* one row of reference.half_u8: (2x2 sum + 2) >> 2 of rows a, b, w2 outputs. Vectors read
+   32 bytes as 16 u16 lanes: the low byte of a lane is the even pixel, the high byte the
+   odd one (little-endian), so the pairs add without a shuffle. */
+static void half_row(const uint8_t *restrict a, const uint8_t *restrict b, int w2,
+                     uint8_t *restrict d) {
+    size_t x = 0;
+#ifdef HAVE_VECTOR_EXT
+    for (; x + 16 <= (size_t)w2; x += 16) {
+        v16u16 p, q;
+        memcpy(&p, a + 2 * x, 32); memcpy(&q, b + 2 * x, 32);
+        v16u16 s = (p & 255) + (p >> 8) + (q & 255) + (q >> 8) + 2;
+        v16u8 o = __builtin_convertvector(s >> 2, v16u8);
+        memcpy(d + x, &o, 16);
+    }
+#endif
+    for (; x < (size_t)w2; ++x)
+        d[x] = (uint8_t)((a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1] + 2) >> 2);
+}
+
+/* dst (h x w) = smooth_u8(src) if fine_w == 0, else smooth_u8(half_u8(src)) with src the
+   finer level (row stride fine_w). scratch: 4 RING_ROW(w) uint16 (the ring, then a line). */
+static void smooth_level(const uint8_t *src, int fine_w, int h, int w, uint8_t *restrict dst,
+                         uint16_t *scratch) {
+    uint16_t *ring[3] = {scratch, scratch + RING_ROW(w), scratch + 2 * RING_ROW(w)};
+    uint8_t *line = (uint8_t *)(scratch + 3 * RING_ROW(w));
+    for (int y = -1; y < h; ++y) {
+        int sy = y + 1;  /* the source row this step adds to the ring */
+        if (sy < h) {
+            const uint8_t *r = src + (size_t)sy * w;
+            if (fine_w) {
+                r = line;
+                half_row(src + (size_t)(2 * sy) * fine_w, src + (size_t)(2 * sy + 1) * fine_w, w, line);
+            }
+            hsmooth_row(r, w, ring[sy % 3]);
+        }
+        if (y < 0) continue;
+        vsmooth_row(ring[(y > 0 ? y - 1 : 0) % 3], ring[y % 3], ring[(y + 1 < h ? y + 1 : h - 1) % 3], w,
+                    dst + (size_t)y * w);
     }
 }
 
-/* reference.half_u8; tmp holds w uint16 */
-static void half_u8(const uint8_t *restrict src, int w, uint8_t *restrict dst, int h2, int w2,
-                    uint16_t *restrict tmp) {
-    for (int y = 0; y < h2; ++y) {
-        const uint8_t *restrict a = src + (size_t)(2 * y) * w, *restrict b = a + w;
-        uint8_t *restrict d = dst + (size_t)y * w2;
-        for (size_t x = 0; x < 2 * (size_t)w2; ++x) tmp[x] = (uint16_t)(a[x] + b[x]);  /* vertical pairs */
-        /* size_t index: under Python's -fwrapv an int 2*x could wrap, which blocks SIMD */
-        for (size_t x = 0; x < (size_t)w2; ++x) d[x] = (uint8_t)((tmp[2 * x] + tmp[2 * x + 1] + 2) >> 2);
-    }
+static void smooth_u8(const uint8_t *src, int h, int w, uint8_t *restrict dst, uint16_t *scratch) {
+    smooth_level(src, 0, h, w, dst, scratch);
 }
 
 /* reference.gradients at one pixel inside the frame (replicated border): the kernel never
@@ -361,14 +452,34 @@ typedef struct { int64_t det, trace, resid; } refine_out_t;
 static ALWAYS_INLINE void lk_window(
     const uint8_t *base, int w, const int side, const int16_t *t, const int16_t *gx,
     const int16_t *gy, int32_t fx, int32_t fy, int32_t *acc, int64_t *resid) {
-    int32_t hr[(WIN_SIDE_MAX + 1) * WIN_SIDE_MAX];  /* Q8 grey: <= 255 * 256 */
+    /* Q8 grey: a ax + b fx <= 255 (ax + fx) = 255 * 256, so uint16 holds it exactly */
+    uint16_t hr[(WIN_SIDE_MAX + 1) * WIN_SIDE_MAX + 16];
     int16_t e[WIN_MAX];
     const int32_t ax = 256 - fx, ay = 256 - fy, n = side * side;
+#ifdef HAVE_VECTOR_EXT
+    /* a window row in one or two 8-lane u16 halves (side <= 15), stored at its place in
+       the flat layout: lanes past side are overwritten by the next row (the last row's are
+       never read). It reads up to 17 bytes of the image row: the level buffer's pad keeps
+       that in bounds. */
+    const uint16_t a16 = (uint16_t)ax, f16 = (uint16_t)fx;
+    const v8u16 vax = {a16, a16, a16, a16, a16, a16, a16, a16};
+    const v8u16 vfx = {f16, f16, f16, f16, f16, f16, f16, f16};
+    for (int j = 0; j <= side; ++j) {
+        const uint8_t *ra = base + (size_t)j * w;
+        v8u16 lo = (v8u16)load8_u8(ra) * vax + (v8u16)load8_u8(ra + 1) * vfx;
+        memcpy(hr + j * side, &lo, 16);
+        if (side > 8) {
+            v8u16 hi = (v8u16)load8_u8(ra + 8) * vax + (v8u16)load8_u8(ra + 9) * vfx;
+            memcpy(hr + j * side + 8, &hi, 16);
+        }
+    }
+#else
     for (int j = 0; j <= side; ++j) {
         const uint8_t *restrict ra = base + (size_t)j * w;
-        int32_t *restrict h = hr + j * side;
-        for (int i = 0; i < side; ++i) h[i] = ra[i] * ax + ra[i + 1] * fx;
+        uint16_t *restrict h = hr + j * side;
+        for (int i = 0; i < side; ++i) h[i] = (uint16_t)(ra[i] * ax + ra[i + 1] * fx);
     }
+#endif
     for (int k = 0; k < n; ++k) e[k] = (int16_t)(((hr[k] * ay + hr[k + side] * fy + 2048) >> 12) - t[k]);
     int32_t bx = 0, by = 0;
     for (int k = 0; k < n; ++k) bx += gx[k] * e[k];
@@ -571,11 +682,13 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
     level_t lv[MAX_LEVELS];
     size_t total = 0;
     for (int k = 0; k < nl; ++k) total += (size_t)(h >> k) * (w >> k);
-    /* per level: s0, s1 (u8); plus one half-size frame; scratch rows (u16) */
-    uint8_t *u8buf = malloc(2 * total + (size_t)h * w);
-    uint16_t *tmp = malloc(4 * ((size_t)w + 16) * sizeof(uint16_t));
+    /* per level: s0, s1 (u8), then a zeroed pad: the Gauss-Newton rows read up to 16
+       bytes past a window row (lanes nobody uses). Scratch: four RING_ROW(w) uint16
+       (smooth_level's ring and line; band_argmax's column maxima). */
+    uint8_t *u8buf = malloc(2 * total + 64);
+    uint16_t *tmp = malloc(4 * RING_ROW(w) * sizeof(uint16_t));
     if (!u8buf || !tmp) { free(u8buf); free(tmp); return -1; }
-    uint8_t *half = u8buf + 2 * total;
+    memset(u8buf + 2 * total, 0, 64);
     size_t off = 0;
     for (int k = 0; k < nl; ++k) {
         int hk = h >> k, wk = w >> k;
@@ -584,13 +697,11 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         L->h = hk; L->w = wk;
         L->s0 = u8buf + 2 * off; L->s1 = L->s0 + sz;
         if (k == 0) {
-            smooth_u8(prev, hk, wk, L->s0, tmp);
-            smooth_u8(curr, hk, wk, L->s1, tmp);
+            smooth_level(prev, 0, hk, wk, L->s0, tmp);
+            smooth_level(curr, 0, hk, wk, L->s1, tmp);
         } else {
-            half_u8(lv[k - 1].s0, lv[k - 1].w, half, hk, wk, tmp);
-            smooth_u8(half, hk, wk, L->s0, tmp);
-            half_u8(lv[k - 1].s1, lv[k - 1].w, half, hk, wk, tmp);
-            smooth_u8(half, hk, wk, L->s1, tmp);
+            smooth_level(lv[k - 1].s0, lv[k - 1].w, hk, wk, L->s0, tmp);
+            smooth_level(lv[k - 1].s1, lv[k - 1].w, hk, wk, L->s1, tmp);
         }
         off += sz;
     }
@@ -687,7 +798,7 @@ static ALWAYS_INLINE int32_t ssd_at(const uint8_t *s1, int h, int w, const int32
 KERNEL_ENTRY static int fullsearch(const uint8_t *prev, const uint8_t *curr, int h, int w, int R, int pr,
                       const int32_t *pts, int np, int32_t *ou, int32_t *ov) {
     uint8_t *s = malloc(2 * (size_t)h * w);
-    uint16_t *tmp = malloc((size_t)w * sizeof(uint16_t));
+    uint16_t *tmp = malloc(4 * RING_ROW(w) * sizeof(uint16_t));
     int ge = 2 * R + 3, side = 2 * pr + 1;
     int32_t *cost = malloc((size_t)ge * ge * sizeof(int32_t));
     if (!s || !tmp || !cost) { free(s); free(tmp); free(cost); return -1; }

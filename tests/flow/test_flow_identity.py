@@ -103,3 +103,19 @@ def test_fullsearch_c_equals_reference(pair, radius, patch, data):
     ur, vr = fullsearch(prev, curr, xs, ys, radius, patch, backend="reference")
     np.testing.assert_array_equal(uc, ur)
     np.testing.assert_array_equal(vc, vr)
+
+
+# Widths on both sides of the kernel's 32-pixel row chunks (smoothing, halving) at every
+# level: 33-35 and 65-69 px at level 0, 66-70 and 130-140 px reach them at levels 1 and 2.
+# A pixel per cell at every level, so every smoothed pixel reaches some output.
+@pytest.mark.parametrize("size", [(40, 33), (40, 34), (37, 35), (45, 66), (41, 67), (36, 69),
+                                  (50, 133), (44, 140), (23, 257)])
+def test_c_equals_reference_across_row_chunk_widths(size):
+    h, w = size
+    base = synth.texture(h, w, seed=3)
+    rng = np.random.default_rng(7)
+    prev = synth.to_u8(base, 2.0, rng)
+    curr = synth.to_u8(synth.translate(base, 1.3, -0.7), 2.0, rng)
+    dense = FlowParams(levels=3, min_gradient=0, max_points=1 << 16, cell_px=1, grid_cell_px=1,
+                       refine_radius=2)
+    assert_identical(dense, prev, curr)
