@@ -27,7 +27,11 @@ class App:
         self.loop = FixedRateLoop(hal.clock, config.loop.rate_hz, self._tick, stop=self.stop,
                                   watchdog_kick=watchdog_kick, stats_window=config.loop.stats_window,
                                   measure_jitter=measure_jitter)
+        # Watchers of the robot (the recorder, sd_notify, the sim's scorecard), called with it
+        # after every tick: as the loop's observers, outside the tick's measured duration (they
+        # are not the robot's work) but inside its period (they still make overruns).
         self.after_tick: list[Callable[[GuideRobot], None]] = []
+        self.loop.observers.append(self._after_tick)
         # Called with the stop reason when the loop has ended, before the safe stop (sd_notify
         # STOPPING), and after the devices are closed (the recorder finishes its file).
         self.on_stopping: list[Callable[[str], None]] = []
@@ -44,6 +48,8 @@ class App:
         self.overran = self.overran_since_last_tick()
         self.robot.supervisor.note_overrun(self.overran)
         self.robot.tick(now_ns)
+
+    def _after_tick(self) -> None:
         for fn in self.after_tick:
             fn(self.robot)
 

@@ -362,7 +362,7 @@ class SimRun:
         self.out = Path(opts.out_dir or f"sim-out/{sc.name}")
         self.app = App(self.hal, self.config, measure_jitter=opts.realtime)
         # the scorecard watches the robot after each tick: its cost is the sim's, not the tick's
-        self.app.loop.observers.append(lambda: self._after_tick(self.app.robot))
+        self.app.after_tick.append(self._after_tick)
         self.scores = _Scores()
         self._last_percept_seq = None
         self._last_video_seq = None
