@@ -8,7 +8,6 @@ import os
 import signal
 import stat
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from hal.board import BuildContext
 from hal.clocks import MonotonicClock
 from hal.errors import DeviceError, DeviceTimeout
 from hal.linux.speech.decoder_proc import Backoff, DecoderProcess
+from tests.interaction.waiting import wait_until
 
 PHRASES = ("stop", "turn left", "battery", "where am i")
 
@@ -25,16 +25,6 @@ def _pcm(text, seed=0):
     from robotapp.interaction.voice_eval import Item, render
     x = render(Item(text, None, "en-us", 50, 160, "pink", 25.0, seed))
     return (np.clip(x, -1, 1) * 32767).astype("<i2")
-
-
-def _wait(pred, timeout=60.0):
-    # a bound for a slow shared machine, not a timing assertion
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 HANG_S = 20.0
@@ -168,7 +158,7 @@ def _poll_until(dev, pred):
         except DeviceError as exc:
             errors.append(exc)
         return pred(heard, errors)
-    assert _wait(step), (heard, errors)
+    assert wait_until(step), (heard, errors)
     return heard, errors
 
 
@@ -202,7 +192,7 @@ def test_backend_keeps_retrying_a_child_that_cannot_start(tmp_path):
     try:
         with pytest.raises(DeviceError, match="exit status 5"):
             dev.poll()
-        assert _wait(lambda: dec.starts >= 3)       # restarted with backoff, still failing
+        assert wait_until(lambda: dec.starts >= 3)       # restarted with backoff, still failing
         with pytest.raises(DeviceError):
             dev.poll()
     finally:

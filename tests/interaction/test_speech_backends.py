@@ -6,7 +6,6 @@ import io
 import json
 import os
 import stat
-import time
 import wave
 
 import numpy as np
@@ -18,6 +17,7 @@ from hal.errors import DeviceError
 from hal.interfaces import PRIORITY_INFO, PRIORITY_SAFETY
 
 from tests.interaction.conftest import require  # noqa: E402
+from tests.interaction.waiting import wait_until
 
 
 def _fake_player(tmp_path, exit_code=0, seconds=0.0):
@@ -27,15 +27,6 @@ def _fake_player(tmp_path, exit_code=0, seconds=0.0):
     prog.write_text(f"#!/bin/sh\nn=$(cat | wc -c)\nsleep {seconds}\necho \"$n $*\" >> {log}\nexit {exit_code}\n")
     prog.chmod(prog.stat().st_mode | stat.S_IEXEC)
     return str(prog), log
-
-
-def _wait(pred, timeout=20.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def _out(tmp_path, **kw):
@@ -53,7 +44,7 @@ def test_espeak_into_player_with_settings(tmp_path):
     out.set_rate(120)
     assert out.command("x")[0][4:7] == ["120", "-a", "50"]       # runtime changes apply
     out.say("turning left", PRIORITY_INFO)
-    assert _wait(lambda: log.exists() and not out.is_speaking())
+    assert wait_until(lambda: log.exists() and not out.is_speaking())
     size, *args = log.read_text().split()
     assert int(size) > 10_000 and "plughw:7,0" in args           # real audio reached the player
     out.close()
@@ -63,8 +54,8 @@ def test_player_failure_is_a_device_error(tmp_path):
     aplay, log = _fake_player(tmp_path, exit_code=1)
     out = _out(tmp_path, aplay=aplay)
     out.say("hello", PRIORITY_INFO)
-    assert _wait(lambda: log.exists())
-    assert _wait(lambda: out._error is not None)
+    assert wait_until(lambda: log.exists())
+    assert wait_until(lambda: out._error is not None)
     with pytest.raises(DeviceError, match="aplay exited with 1"):
         out.say("again", PRIORITY_INFO)
     out.close()
@@ -74,11 +65,11 @@ def test_urgent_message_cuts_and_newest_waiting_wins(tmp_path):
     aplay, log = _fake_player(tmp_path, seconds=1.0)
     out = _out(tmp_path, aplay=aplay)
     out.say("first information", PRIORITY_INFO)
-    assert _wait(lambda: out._playing is not None)
+    assert wait_until(lambda: out._playing is not None)
     out.say("second information", PRIORITY_INFO)       # waits behind the first ...
     out.say("third information", PRIORITY_INFO)        # ... and is replaced by the newest
     out.say("stop now", PRIORITY_SAFETY)               # cuts the first off at once
-    assert _wait(lambda: not out.is_speaking(), timeout=30)
+    assert wait_until(lambda: not out.is_speaking(), timeout_s=30)
     assert out.spoken == ["stop now"]                  # the cut one and the replaced ones never finished
     out.close()
 
@@ -100,7 +91,7 @@ def test_speech_in_worker_endpoints_and_decodes_a_stream(espeak):
     dev = PocketsphinxSpeechIn(PocketsphinxSpeechInSettings(), BuildContext("<test>", clock=MonotonicClock()),
                                source=io.BytesIO(raw), phrases=grammar_phrases())
     heard = []
-    assert _wait(lambda: heard.extend(dev.poll()) or len(heard) >= 2 or not dev._thread.is_alive())
+    assert wait_until(lambda: heard.extend(dev.poll()) or len(heard) >= 2 or not dev._thread.is_alive())
     heard.extend(dev.poll())
     dev.close()
     assert [u.text for u in heard if u.text] == expected
@@ -114,7 +105,7 @@ def test_arecord_failure_is_reported_by_poll(tmp_path):
     prog.chmod(prog.stat().st_mode | stat.S_IEXEC)
     dev = PocketsphinxSpeechIn(PocketsphinxSpeechInSettings(arecord=str(prog)),
                                BuildContext("<test>", clock=MonotonicClock()))
-    assert _wait(lambda: not dev._thread.is_alive())
+    assert wait_until(lambda: not dev._thread.is_alive())
     with pytest.raises(DeviceError, match="arecord exited with 1: .*audio open error"):
         dev.poll()
     dev.close()
