@@ -105,10 +105,11 @@ def main(argv: list[str]) -> int:
                         "tick_ms_p99": round(float(np.percentile(window, 99)), 3) if len(window) else None,
                         "cpu_ms_per_tick": round(cpu_ms, 3) if cpu_ms is not None else None,
                         "events": len(robot.events), "overruns": loop.overruns,
+                        "distance_m": round(run.world.distance_m, 1), "mode": robot.mode.value,
                         "collisions": len(run.world.collisions)})
         s = samples[-1]
         print(f"{s['t_min']:7.1f} min  rss {s['rss_mb']:8.2f} MB  tick p50 {s['tick_ms_p50']:6.2f} ms  "
-              f"p99 {s['tick_ms_p99']:6.2f} ms  cpu/tick {s['cpu_ms_per_tick']:6.2f} ms  overruns {s['overruns']}  collisions {s['collisions']}", flush=True)
+              f"p99 {s['tick_ms_p99']:6.2f} ms  cpu/tick {s['cpu_ms_per_tick']:6.2f} ms  overruns {s['overruns']}  collisions {s['collisions']}  walked {s['distance_m']:7.1f} m", flush=True)
 
     regos: list[float] = []
     guided = {"since_s": 0.0}

@@ -437,6 +437,8 @@ class World:
         self.user_grip = grip
         moving = abs(self.v) > 0.03
         target = self.preferred_speed(self.t_s) if (grip and moving) else 0.0
+        if grip and self.v < -0.03:
+            target = self.v                         # it backs up, announced: the user steps back with it
         ext_now = self.s_att - self.s_user - u.cane_length_m
         if self._catching_up:
             if ext_now > u.extension_max_m:

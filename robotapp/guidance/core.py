@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.interfaces import PRIORITY_NAVIGATION, PRIORITY_SAFETY
+from robotapp.guidance.backing import BackingUp
 from robotapp.guidance.corridor import balance, grid_ttt
 from robotapp.guidance.free import FreeRoving
 from robotapp.guidance.kinematics import DriveLimiter
@@ -40,7 +41,10 @@ class Guidance:
         self.sweep = BodySweep(drive.footprint_length_m, drive.footprint_width_m,
                                getattr(drive, "footprint_offset_m", 0.0), gc.sweep_margin_m, gc.sweep_horizon_s,
                                math.radians(gc.sweep_min_turn_deg))
+        self.backing = BackingUp(gc)
         self._obstacles = np.zeros((0, 2))             # the newest percept's remembered obstacles, robot frame
+        self._xy = (0.0, 0.0)                          # odometry position of this tick
+        self._handle_pushed = False                    # the cane's lower limit switch this tick
         self.mode = gc.mode
         self.goal_heading_rad: float | None = None     # odometry frame
         self.target_heading_rad: float | None = None
@@ -85,6 +89,7 @@ class Guidance:
         self._last_ns = None
         self._pending = None
         self._blocked_since = None
+        self.backing.reset()
 
     # ------------------------------------------------------------ helpers
     def _say(self, text, priority, now_ns, key):
@@ -115,6 +120,8 @@ class Guidance:
         self._last_ns = now_ns
         self._now_ns = now_ns
         self._obstacles = percept.memory_points if percept is not None else np.zeros((0, 2))
+        self._xy = (pose[0], pose[1])
+        self._handle_pushed = bool(getattr(cane, "lower", False))
         heading = pose[2]
         if self.goal_heading_rad is None:
             self.goal_heading_rad = heading
@@ -311,8 +318,23 @@ class Guidance:
         # the turn must not swing the body into what the camera saw and no longer sees
         wanted = v != 0.0 or omega != 0.0
         v, omega, limited = self.sweep.limit(self._obstacles, v, omega)
-        if limited and wanted and v == 0.0 and omega == 0.0:
-            # boxed in: neither the walk nor a turn on the spot is clear. Stand, and say so
+        pts, spin = self._obstacles, self.gc.turn_rate_rps
+        vetoed = limited and wanted and v == 0.0 and omega == 0.0
+        # boxed in: what guidance wants is vetoed and neither turn on the spot is clear
+        boxed = vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin)
+        turn_clear = False
+        if self.backing.backing:      # room for a quarter turn on the spot, one way or the other
+            quarter_s = math.pi / 2 / spin
+            turn_clear = not (self.sweep.hits(pts, 0.0, spin, quarter_s) and self.sweep.hits(pts, 0.0, -spin, quarter_s))
+        back = self.backing.step(self._now_ns, boxed, self._xy, not self.sweep.hits(pts, -self.gc.back_speed_mps, 0.0),
+                                 self._handle_pushed, turn_clear)
+        if back is not None:
+            v, omega, reason = back.v_mps, 0.0, back.reason
+            if back.say:
+                self._say(back.say, PRIORITY_SAFETY, self._now_ns, "boxed")
+                self._vibrate(back.buzz, self._now_ns)
+        elif vetoed:
+            # neither the walk nor the turn it wanted is clear. Stand, and say so
             self._say("no safe way. stopping", PRIORITY_SAFETY, self._now_ns, "no-way")
             self._vibrate("stop", self._now_ns)
         v_was = self.limiter.v_mps

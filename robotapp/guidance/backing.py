@@ -1,0 +1,79 @@
+"""Boxed in: neither the walk nor a turn on the spot either way is clear (the robot stands in
+a corner, or along a wall with something ahead: a turn on the spot swings its square body's
+corners into the wall). Standing there for ever leaves a blind user stranded, so after
+`back_wait_s` it announces that it backs up, waits `back_lead_s` for the user to step back,
+and backs up slowly until a turn on the spot is clear again (the caller stops asking), at
+most `back_max_m`, and never into a remembered obstacle or while the user pushes the handle
+in (the lower limit switch: they are not stepping back). Then it asks the user for help."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class BackStep:
+    v_mps: float          # 0 (stand) or -back_speed_mps
+    say: str | None       # what to tell the user this tick, if anything
+    buzz: str | None      # ... and the haptic pattern with it
+    reason: str
+
+
+class BackingUp:
+    def __init__(self, gc):
+        self.gc = gc
+        self.reset()
+
+    def reset(self) -> None:
+        self._boxed_since_ns: int | None = None
+        self._announced_ns: int | None = None
+        self._start_xy: tuple[float, float] | None = None
+        self._asked_ns: int | None = None
+
+    @property
+    def active(self) -> bool:
+        """Announced: guidance's own stop message would contradict what the user was told."""
+        return self._announced_ns is not None
+
+    @property
+    def backing(self) -> bool:
+        """Under way: it goes on until a turn on the spot has room (see step)."""
+        return self._start_xy is not None and self._asked_ns is None
+
+    def step(self, now_ns: int, boxed: bool, xy: tuple[float, float], back_clear: bool,
+             handle_pushed: bool, turn_clear: bool = False) -> BackStep | None:
+        """None: not boxed in (or not for long), guidance's own command stands. Once it backs,
+        it backs until `turn_clear` (the caller's check that a turn on the spot has room for a
+        quarter turn, not just the first degrees: else it would nibble back a few millimetres
+        at a time, with a new announcement each time)."""
+        gc = self.gc
+        if self.backing:
+            if turn_clear:
+                self.reset()
+                return None
+            backed = math.hypot(xy[0] - self._start_xy[0], xy[1] - self._start_xy[1])
+            if backed < gc.back_max_m and back_clear and not handle_pushed:
+                return BackStep(-gc.back_speed_mps, None, None, "boxed in: backing up")
+            return self._ask(now_ns)
+        if not boxed:
+            self.reset()
+            return None
+        if self._boxed_since_ns is None:
+            self._boxed_since_ns = now_ns
+        if (now_ns - self._boxed_since_ns) / 1e9 < gc.back_wait_s:
+            return None
+        if self._announced_ns is None:
+            self._announced_ns = now_ns
+            return BackStep(0.0, "boxed in. backing up, step back", "turn", "boxed in: backing up soon")
+        if (now_ns - self._announced_ns) / 1e9 < gc.back_lead_s:
+            return BackStep(0.0, None, None, "boxed in: backing up soon")
+        if self._asked_ns is None:
+            self._start_xy = xy
+            return self.step(now_ns, boxed, xy, back_clear, handle_pushed, turn_clear)
+        if (now_ns - self._asked_ns) / 1e9 >= gc.back_remind_s:
+            return self._ask(now_ns)
+        return BackStep(0.0, None, None, "boxed in: waiting for help")
+
+    def _ask(self, now_ns: int) -> BackStep:
+        self._asked_ns = now_ns
+        return BackStep(0.0, "boxed in. please pull me back a step", "stop", "boxed in: waiting for help")

@@ -1,0 +1,83 @@
+"""Boxed in (a corner: neither the walk nor a turn on the spot either way is clear), the
+robot announces, backs up slowly until it can turn, or asks for help; never blindly."""
+import math
+
+import numpy as np
+
+from hal.interfaces import CaneSample
+from robotapp.guidance.core import Guidance
+from tests.guidance.test_guidance import DRIVE, GC, MS, Ear, percept
+
+DT_NS = 33 * MS
+
+
+def corner(side_from_x_m):
+    """A wall 0.30 m ahead of the axle (7.5 cm from the body's front) and one 0.25 m to the
+    left of it (5 cm from the body's side) from x = side_from_x_m to the front wall."""
+    ahead = [(0.30, y) for y in np.linspace(-1.0, 0.25, 60)]
+    left = [(x, 0.25) for x in np.arange(side_from_x_m, 0.30, 0.03)]
+    return np.array(ahead + left)
+
+
+def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0)):
+    """Steps guidance with the pose following its own commands; the points in the robot frame."""
+    x, y = start_xy
+    yaw = 0.0
+    log = []
+    cane = CaneSample(0, 0, False, lower, True)
+    for k in range(int(seconds * 1e9 / DT_NS)):
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = world_pts - (x, y)
+        rel = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+        dec = g.step(k * DT_NS, percept(rel), (x, y, yaw), cane, 0.0)
+        log.append((k * DT_NS / 1e9, x, yaw, dec))
+        x += dec.v_mps * c * DT_NS / 1e9
+        y += dec.v_mps * s * DT_NS / 1e9
+        yaw += dec.omega_rps * DT_NS / 1e9
+    return log
+
+
+def test_a_jamb_beside_the_front_backs_up_until_it_can_turn():
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    log = drive(g, corner(0.0), 12.0)
+    back = [t for t, _, _, d in log if d.v_mps < 0]
+    assert back, "never backed up"
+    said_at = next(t for t, _, _, d in log if d.reason.startswith("boxed in"))
+    assert "boxed in. backing up, step back" in ear.said and "turn" in ear.buzz
+    # announced, then the lead: it backs no sooner than back_lead_s after the announcement
+    assert back[0] >= said_at + GC.back_lead_s - 0.05
+    assert all(d.v_mps >= -GC.back_speed_mps - 1e-9 for _, _, _, d in log)
+    x_min = min(x for _, x, _, _ in log)
+    assert -GC.back_max_m - 0.01 <= x_min < -0.05
+    # and then turns on the spot to look (no longer boxed), without asking for help
+    last_back = back[-1]
+    assert any(abs(d.omega_rps) > 0.1 and d.v_mps == 0.0 for t, _, _, d in log if t > last_back)
+    assert "boxed in. please pull me back a step" not in ear.said
+
+
+def test_a_wall_alongside_backs_up_at_most_back_max_and_asks_for_help():
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    log = drive(g, corner(-2.0), 20.0)
+    x_min = min(x for _, x, _, _ in log)
+    assert -GC.back_max_m - 0.01 <= x_min <= -GC.back_max_m + 0.05
+    assert "boxed in. please pull me back a step" in ear.said and "stop" in ear.buzz
+    t_end, _, _, d = log[-1]
+    assert d.v_mps == 0.0 and d.omega_rps == 0.0 and d.reason.startswith("boxed in: waiting for help")
+
+
+def test_it_does_not_back_into_a_user_who_pushes_the_handle():
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    log = drive(g, corner(-2.0), 8.0, lower=True)
+    assert all(d.v_mps >= 0.0 for _, _, _, d in log)
+    assert "boxed in. please pull me back a step" in ear.said
+
+
+def test_it_does_not_back_into_what_it_remembers_behind():
+    pts = np.concatenate([corner(-2.0), [(-0.27, y) for y in np.linspace(-0.3, 0.3, 20)]])
+    ear = Ear()
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), pts, 8.0)
+    assert min(x for _, x, _, _ in log) > -0.03
+    assert "boxed in. please pull me back a step" in ear.said
