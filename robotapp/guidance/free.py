@@ -10,10 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float, front_m: float,
-                gap_m: float = np.inf, blind_m: float = 0.0, strips: int = 1,
-                edge_m: tuple[float, float] | None = None) -> float:
-    """How far ahead of the front the floor was seen free along a straight path at heading_rad.
+def seen_free_many_m(free_points: np.ndarray, headings_rad: np.ndarray, half_width_m: float, front_m: float,
+                     gap_m: float = np.inf, blind_m: float = 0.0, strips: int = 1,
+                     edge_m: tuple[float, float] | None = None) -> np.ndarray:
+    """How far ahead of the front the floor was seen free along a straight path at each of
+    headings_rad, all at once (an array like headings_rad).
     The path is cut into `strips` lanes side by side; each lane is free to its farthest floor
     point, and the least lane wins: a bare wall across the path at a slant hides the floor
     behind it in one lane before the other. The path also ends at the first stretch longer
@@ -25,33 +26,39 @@ def seen_free_m(free_points: np.ndarray, heading_rad: float, half_width_m: float
     edge_m = (inner, outer): two more lanes, the strips inner..outer off the path's centre
     line on each side (just beyond the body's edges), each free no farther than its farthest
     floor point too. A bare wall alongside, nearer than outer, leaves no floor there (it hides
-    what is behind it, and a lane across the whole width still has floor on its inner part)."""
-    if len(free_points) == 0:
-        return 0.0
-    c, s = math.cos(heading_rad), math.sin(heading_rad)
-    along = free_points[:, 0] * c + free_points[:, 1] * s - front_m
-    lat = -free_points[:, 0] * s + free_points[:, 1] * c
-    on = (np.abs(lat) < half_width_m) & (along > 0)
-    if not on.any():
-        return 0.0
-    lane = np.minimum(((lat[on] + half_width_m) / (2 * half_width_m) * strips).astype(int), strips - 1)
-    ahead = along[on]
-    farthest = np.full(strips, -np.inf)
-    np.maximum.at(farthest, lane, ahead)
-    if not np.isfinite(farthest).all():
-        return 0.0                         # a lane with no floor seen: that side is unknown
+    what is behind it, and a lane across the whole width still has floor on its inner part).
+    A lane with no floor seen makes its heading 0: that side is unknown."""
+    headings = np.asarray(headings_rad, np.float64)
+    if len(free_points) == 0 or headings.size == 0:
+        return np.zeros(headings.shape)
+    h = headings.ravel()
+    # math.cos, not np.cos: numpy's SIMD cos may differ from it in the last bit
+    c = np.array([math.cos(a) for a in h])[:, None]
+    s = np.array([math.sin(a) for a in h])[:, None]
+    x, y = free_points[None, :, 0], free_points[None, :, 1]
+    along = x * c + y * s - front_m                         # (headings, points)
+    lat = -x * s + y * c
+    ahead = along > 0
+    on = (np.abs(lat) < half_width_m) & ahead
+    lane = np.minimum(((lat + half_width_m) / (2 * half_width_m) * strips).astype(int), strips - 1)
+    # the least of the lanes' farthest floor points; -inf where a lane saw none
+    least = np.full(h.shape, np.inf)
+    for k in range(strips):
+        least = np.minimum(least, np.where(on & (lane == k), along, -np.inf).max(axis=1))
     if edge_m is not None:
         inner, outer = edge_m
-        ahead_all = along > 0
         for side in (1.0, -1.0):
-            sel = ahead_all & (side * lat >= inner) & (side * lat < outer)
-            if not sel.any():
-                return 0.0                 # floor beside the body's edge unseen: a wall may run along it
-            farthest = np.append(farthest, along[sel].max())
-    a = np.sort(ahead)
-    edges = np.concatenate([[min(blind_m, a[0])], a])
-    cut = np.nonzero(np.diff(edges) > gap_m)[0]
-    return float(min(farthest.min(), edges[cut[0]] if cut.size else np.inf))
+            beside = ahead & (side * lat >= inner) & (side * lat < outer)
+            least = np.minimum(least, np.where(beside, along, -np.inf).max(axis=1))
+    # the first gap: the path's floor points in order (off-path ones sort last, as inf)
+    a = np.sort(np.where(on, along, np.inf), axis=1)
+    edges = np.concatenate([np.minimum(blind_m, a[:, :1]), a], axis=1)
+    with np.errstate(invalid="ignore"):                     # inf - inf past the path's last point
+        gap = np.diff(edges, axis=1) > gap_m
+    gap &= np.arange(a.shape[1])[None, :] < on.sum(axis=1)[:, None]
+    first = gap.argmax(axis=1)
+    cut = np.where(gap[np.arange(h.size), first], edges[np.arange(h.size), first], np.inf)
+    return np.where(least == -np.inf, 0.0, np.minimum(least, cut)).reshape(headings.shape)
 
 
 def clearance_m(points: np.ndarray, heading_rad: float, half_width_m: float, front_m: float,
@@ -136,13 +143,18 @@ class FreeRoving:
         """How far along a heading the floor was seen free (plus free_beyond_m): the robot
         walks no faster than that lets it stop, and creeps where nothing was seen. A bare wall
         gives no vectors, but it hides the floor behind it. None: no floor evidence kept."""
+        many = self.seen_many(free_points, np.array([heading_rel_rad]))
+        return None if many is None else float(many[0])
+
+    def seen_many(self, free_points: np.ndarray | None, headings_rad: np.ndarray) -> np.ndarray | None:
+        """seen for many headings at once."""
         if free_points is None:
             return None
-        if len(free_points) == 0:
-            return self.gc.unknown_clearance_m
         gc = self.gc
-        return seen_free_m(free_points, heading_rel_rad, self.tight_half_width_m, self.front_m, gc.free_gap_m,
-                           gc.free_blind_m, gc.free_lanes, self.edge_m) + gc.free_beyond_m
+        if len(free_points) == 0:
+            return np.full(headings_rad.shape, gc.unknown_clearance_m)
+        return seen_free_many_m(free_points, headings_rad, self.tight_half_width_m, self.front_m, gc.free_gap_m,
+                                gc.free_blind_m, gc.free_lanes, self.edge_m) + gc.free_beyond_m
 
     def looked(self, percept, headings_rad: np.ndarray) -> np.ndarray:
         """Which headings the camera sees texture along (flow vectors within half a heading
@@ -200,8 +212,8 @@ class FreeRoving:
         score = np.interp(angles, sec_angles, self._filtered)
         clear = clearances_m(pts, angles, self.half_width_m, self.front_m, gc.lookahead_m)
         tight = clearances_m(pts, angles, self.tight_half_width_m, self.front_m, gc.lookahead_m)
-        seen = [self.seen(free, a) for a in angles]
-        seen_arr = np.array([gc.lookahead_m if x is None else x for x in seen])
+        seen = self.seen_many(free, angles)
+        seen_arr = np.full(angles.shape, gc.lookahead_m) if seen is None else seen
         # a way is safe when nothing was seen in it and its floor was seen free: a bare wall
         # gives no vectors, and unknown is not free
         floor_ok = seen_arr >= self.safe_clearance_m()
@@ -238,7 +250,7 @@ class FreeRoving:
             best = int(np.argmax(np.minimum(open_, gc.lookahead_m) + 0.2 * np.minimum(np.minimum(open_, seen_arr), gc.lookahead_m)
                                  - 0.05 * off_goal))
             return Choice(float(angles[best]), float(open_[best]), False, True, _section(sec_angles, angles[best]),
-                          sums, seen[best], True)
+                          sums, None if seen is None else float(seen[best]), True)
         cand = best_total
         best = int(np.argmax(cand))
         if self._current is not None:
@@ -247,4 +259,4 @@ class FreeRoving:
                 best = cur
         self._current = float(angles[best])
         return Choice(float(angles[best]), float(use_clear[best]), True, True, _section(sec_angles, angles[best]),
-                      sums, seen[best], bool(tight_only[best]))
+                      sums, None if seen is None else float(seen[best]), bool(tight_only[best]))

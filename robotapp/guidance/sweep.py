@@ -20,13 +20,30 @@ class BodySweep:
         self.min_turn_rad = min_turn_rad      # a slow turn is checked this far round: it goes on turning
         self.steps = steps
 
-    def _inside(self, points: np.ndarray, x: float, y: float, yaw: float, grow_m: float) -> np.ndarray:
-        c, s = math.cos(yaw), math.sin(yaw)
+    def _inside(self, points: np.ndarray, x, y, c, s, grow_m: float) -> np.ndarray:
+        """Which points the footprint (grown by grow_m) covers at the pose (x, y) with heading
+        cosine c and sine s: floats (one pose, a mask of the points) or (P, 1) arrays (P
+        poses, P masks)."""
         cx, cy = x + c * self.offset_m, y + s * self.offset_m
         dx, dy = points[:, 0] - cx, points[:, 1] - cy
         along = c * dx + s * dy
         lat = -s * dx + c * dy
         return (np.abs(along) < self.half_length_m + grow_m) & (np.abs(lat) < self.half_width_m + grow_m)
+
+    def _poses(self, v_mps: float, omega_rps: float, horizon_s: float) -> tuple[np.ndarray, ...]:
+        """The arc's `steps` poses after now, as (steps, 1) columns x, y, cos(yaw), sin(yaw)
+        (math's cos and sin: numpy's may differ in the last bit, and the decisions must not)."""
+        poses = []
+        for k in range(1, self.steps + 1):
+            t = horizon_s * k / self.steps
+            yaw = omega_rps * t
+            if abs(omega_rps) > 1e-6:
+                r = v_mps / omega_rps
+                x, y = r * math.sin(yaw), r * (1 - math.cos(yaw))
+            else:
+                x, y = v_mps * t, 0.0
+            poses.append((x, y, math.cos(yaw), math.sin(yaw)))
+        return tuple(np.array(col)[:, None] for col in zip(*poses))
 
     def horizon(self, omega_rps: float) -> float:
         """How far ahead a motion is checked: a slow turn goes on turning, so it is checked
@@ -47,20 +64,10 @@ class BodySweep:
         near = points[np.hypot(points[:, 0], points[:, 1]) < reach]
         if len(near) == 0:
             return False
-        near = near[~self._inside(near, 0.0, 0.0, 0.0, self.margin_m)]
+        near = near[~self._inside(near, 0.0, 0.0, 1.0, 0.0, self.margin_m)]
         if len(near) == 0:
             return False
-        for k in range(1, self.steps + 1):
-            t = horizon * k / self.steps
-            yaw = omega_rps * t
-            if abs(omega_rps) > 1e-6:
-                r = v_mps / omega_rps
-                x, y = r * math.sin(yaw), r * (1 - math.cos(yaw))
-            else:
-                x, y = v_mps * t, 0.0
-            if self._inside(near, x, y, yaw, self.margin_m).any():
-                return True
-        return False
+        return bool(self._inside(near, *self._poses(v_mps, omega_rps, horizon), self.margin_m).any())
 
     def limit(self, points: np.ndarray, v_mps: float, omega_rps: float) -> tuple[float, float, bool]:
         """The commanded motion if its sweep is clear; else the same motion with less turn

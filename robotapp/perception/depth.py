@@ -118,13 +118,13 @@ def refine_rotation(px0: np.ndarray, py0: np.ndarray, x1: np.ndarray, y1: np.nda
         return np.zeros(k)
     nx, ny = -ry[use] / d0[use], rx[use] / d0[use]
     xs, ys = x1[use], y1[use]
-    b = np.stack([xs, ys, np.ones_like(xs)], axis=1)
-    # image motion (px) per radian about each axis: d/d(angle) of the projection of R b
-    J = []
+    # image motion (px) per radian about each axis: d/d(angle) of the projection of R b, with
+    # c = a x b written out for b = (x, y, 1) (np.cross's own products, without its overhead)
+    cols = []
     for a in axes:
-        c = np.cross(np.broadcast_to(a, b.shape), b)
-        J.append(f * np.stack([c[:, 0] - xs * c[:, 2], c[:, 1] - ys * c[:, 2]], axis=1))
-    A = np.stack([nx[:, None] * j[:, 0:1] + ny[:, None] * j[:, 1:2] for j in J], axis=1)[:, :, 0]   # (m,k)
+        c0, c1, c2 = a[1] - a[2] * ys, a[2] * xs - a[0], a[0] * ys - a[1] * xs
+        cols.append(nx * (f * (c0 - xs * c2)) + ny * (f * (c1 - ys * c2)))
+    A = np.stack(cols, axis=1)                                                                  # (m,k)
     e0 = nx * (f * xs - px0[use]) + ny * (f * ys - py0[use])                                    # n . flow
     ww = w[use]
     sig = pc.flow_noise_px
@@ -137,6 +137,12 @@ def refine_rotation(px0: np.ndarray, py0: np.ndarray, x1: np.ndarray, y1: np.nda
         g = (A * wr[:, None]).T @ e0
         delta = -np.linalg.solve(H, g)
     return np.clip(delta, -pc.rot_max_rad, pc.rot_max_rad)
+
+
+def _row_sums(wnx: np.ndarray, wny: np.ndarray, nx: np.ndarray, ny: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The sums of w nx nx, w nx ny, w ny ny, w nx c, w ny c in one reduction (each row is
+    summed as np.sum sums it alone: the same bits)."""
+    return np.stack([wnx * nx, wnx * ny, wny * ny, wnx * c, wny * c]).sum(axis=1)
 
 
 def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarray, w: np.ndarray,
@@ -161,8 +167,9 @@ def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarra
         r = (nx * e[0] + ny * e[1] - c) / sig
         robust = 1.0 / (1.0 + (r / 2.0) ** 2)
         ww = w * robust / sig ** 2
-        A = np.array([[np.sum(ww * nx * nx), np.sum(ww * nx * ny)], [np.sum(ww * nx * ny), np.sum(ww * ny * ny)]])
-        b = np.array([np.sum(ww * nx * c), np.sum(ww * ny * c)])
+        sxx, sxy, syy, sxc, syc = _row_sums(ww * nx, ww * ny, nx, ny, c)
+        A = np.array([[sxx, sxy], [sxy, syy]])
+        b = np.array([sxc, syc])
         if pred is not None:
             A += prior * np.eye(2)
             b += prior * np.asarray(pred)
@@ -172,7 +179,8 @@ def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarra
             return (np.nan, np.nan, 0.0, 0.0, False)
     # direction spread: the smaller eigenvalue share of the unweighted-by-noise normal matrix
     wn = w * robust
-    S = np.array([[np.sum(wn * nx * nx), np.sum(wn * nx * ny)], [np.sum(wn * nx * ny), np.sum(wn * ny * ny)]])
+    sxx, sxy, syy, _, _ = _row_sums(wn * nx, wn * ny, nx, ny, c)
+    S = np.array([[sxx, sxy], [sxy, syy]])
     spread = float(np.linalg.eigvalsh(S)[0] / max(np.trace(S), 1e-12))
     outward = (px - e[0]) * du + (py - e[1]) * dv > 0           # expansion, not contraction
     inl = float(np.sum(w * ((np.abs(r) < 3.0) & outward)) / np.sum(w))

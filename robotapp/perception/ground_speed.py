@@ -264,6 +264,20 @@ def _anisotropy(J: np.ndarray) -> np.ndarray:
     return disc / np.maximum(fro2, 1e-30)
 
 
+def _median(x: np.ndarray) -> float:
+    """np.median of all of x, the same bits (the middle one or the mean of the middle two; nan
+    if any is nan) at a quarter of its overhead on the few hundred values here."""
+    x = np.asarray(x).ravel()
+    n = x.size
+    if n == 0:
+        return math.nan
+    h = n // 2
+    p = np.partition(x, (h, n - 1) if n % 2 else (h - 1, h, n - 1))
+    if np.isnan(p[-1]):
+        return float(p[-1])
+    return float(p[h] if n % 2 else (p[h - 1] + p[h]) / 2)
+
+
 def _rigid_fit(src: np.ndarray, dst: np.ndarray, w: np.ndarray, phi: float | None):
     """dst ~ R(phi) src + t, weighted least squares; phi estimated when not given."""
     sw = w.sum()
@@ -511,7 +525,7 @@ class GroundSpeedEstimator:
         self._key_pts = pts[ok]
         self._key_floor = floor[ok]
         self._key_mpp = mpp[ok]
-        self._key_mpp_median = float(np.median(self._key_mpp)) if len(self._key_mpp) else math.nan
+        self._key_mpp_median = _median(self._key_mpp) if len(self._key_mpp) else math.nan
         self._key_w = 1.0 / mpp[ok] ** 2
         return len(self._key_pts) >= cfg.min_features
 
@@ -602,17 +616,18 @@ class GroundSpeedEstimator:
         # Gate 2: about a weighted rigid fit, at the robust spread of the inliers.
         t_vec, phi, R = _rigid_fit(g1[keep], g0[keep], wts[keep], None)
         r = np.linalg.norm(g0 - (g1 @ R.T + t_vec), axis=1) / mpp
-        scale = 1.4826 * float(np.median(r[keep]))
+        scale = 1.4826 * _median(r[keep])
         keep = r < max(4.0 * scale, cfg.gate_min_px)
         if keep.sum() < cfg.min_features:
             return None
         t_vec, phi, R = _rigid_fit(g1[keep], g0[keep], wts[keep], None)
         r = np.linalg.norm(g0[keep] - (g1[keep] @ R.T + t_vec), axis=1) / mpp[keep]
         # Points that agree by chance (sensor noise on a blank floor) agree loosely and few.
-        if 1.4826 * float(np.median(r)) > cfg.max_residual_px or keep.sum() < cfg.min_inlier_fraction * len(idx):
+        spread_px = 1.4826 * _median(r)
+        if spread_px > cfg.max_residual_px or keep.sum() < cfg.min_inlier_fraction * len(idx):
             return None
         motion_px = np.linalg.norm(p1f[idx] - self._key_pts.reshape(-1, 2)[idx], axis=1)
-        return t_vec, phi, int(keep.sum()), len(idx), 1.4826 * float(np.median(r)), float(np.median(motion_px))
+        return t_vec, phi, int(keep.sum()), len(idx), spread_px, _median(motion_px)
 
     def _filtered_latency(self, t_s: float, t_mid_s: float) -> float:
         """How far the filtered speed lags t_s: the raw speeds' stand-for times through the
@@ -671,7 +686,7 @@ def _position_noise(arr: np.ndarray) -> float:
     r = dt[1:] / dt[:-1]
     d2 = p[2:] - p[1:-1] - (p[1:-1] - p[:-2]) * r[:, None]
     scale = np.sqrt(1 + (1 + r) ** 2 + r ** 2)
-    return float(1.4826 * np.median(np.abs(d2 / scale[:, None])))
+    return float(1.4826 * _median(np.abs(d2 / scale[:, None])))
 
 
 def _change_point(arr: np.ndarray, sigma_m: float, chi2: float) -> int | None:

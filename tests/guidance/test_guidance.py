@@ -341,3 +341,20 @@ def test_a_held_walk_brakes_at_the_limit_unless_braking_would_hit():
     g2._obstacles = near
     g2.limiter.reset(0.45, -0.3)
     assert g2._out(0.45, -0.3, dt, "free").v_mps == 0.0
+
+
+def test_floor_seen_free_of_many_headings_is_each_heading_alone():
+    # one pass over all headings must not mix their rows: lanes, edge strips and gaps per heading
+    from robotapp.guidance.free import seen_free_many_m
+    rng = np.random.default_rng(7)
+    floor = np.concatenate([rng.uniform((0.2, -1.5), (3.0, 1.5), (400, 2)),      # open floor ahead
+                            rng.uniform((0.2, 0.3), (1.0, 0.6), (40, 2))])       # and a strip on the left only
+    floor = floor[~((floor[:, 0] > 1.2) & (floor[:, 0] < 1.7) & (floor[:, 1] < 0.0))]   # a band unseen on the right
+    headings = np.radians(np.arange(-40.0, 41.0, 2.5))
+    many = seen_free_many_m(floor, headings, 0.3, 0.25, 0.35, 0.4, 3, (0.25, 0.3))
+    alone = [seen_free_many_m(floor, np.array([h]), 0.3, 0.25, 0.35, 0.4, 3, (0.25, 0.3))[0] for h in headings]
+    assert many.shape == headings.shape and np.array_equal(many, alone)
+    assert len(set(many.round(3))) > 3                  # the headings do see different floor
+    right = headings < np.radians(-10)
+    assert many[right].max() < 1.5                       # the unseen band ends the floor seen free on the right
+    assert seen_free_many_m(np.zeros((0, 2)), headings, 0.3, 0.25).tolist() == [0.0] * headings.size

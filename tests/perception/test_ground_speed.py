@@ -312,3 +312,16 @@ def test_a_new_key_re_expresses_the_position_history_as_the_old_per_row_formula(
     want = [(t, *map(float, R.T @ (np.array([x, y]) - t_vec))) for t, x, y in hist]
     assert list(est._hist) == want
     assert est._hist.maxlen == 256
+
+
+def test_the_median_is_numpys_to_the_bit():
+    from robotapp.perception.ground_speed import _median
+    rng = np.random.default_rng(11)
+    for n in list(range(1, 40)) + [135, 150, 256]:
+        x = rng.standard_normal(n) * 10.0 ** rng.uniform(-3, 3)
+        assert _median(x) == float(np.median(x))
+        x2 = x.reshape(-1, 1) if n % 3 else x.reshape(-1, 3)
+        assert _median(x2) == float(np.median(x2))       # all of a 2-D array, as np.median takes it
+        x[rng.integers(n)] = np.nan
+        assert math.isnan(_median(x))
+    assert math.isnan(_median(np.zeros(0)))
