@@ -28,7 +28,7 @@
 #endif
 
 #define MIN_LEVEL_SIZE_PX 8
-#define MAX_SIDE_PX 32767  /* band_argmax keeps rows in uint16; FlowCore checks it too */
+#define MAX_SIDE_PX 32767  /* the cell maxima keep rows in uint16; FlowCore checks it too */
 #define MAX_STEP_Q8 256
 #define MAX_SEARCH_RADIUS 15
 #define MAX_PATCH_RADIUS 7
@@ -84,6 +84,7 @@ typedef uint16_t v8u16 __attribute__((vector_size(16)));
 typedef int32_t v8i32 __attribute__((vector_size(32)));
 typedef uint64_t v2u64 __attribute__((vector_size(16)));
 typedef uint8_t v16u8 __attribute__((vector_size(16)));
+typedef int16_t v16i16 __attribute__((vector_size(32)));
 /* 8 bytes at p, zero-extended to 8 int16 lanes: one 8-byte load and one interleave with
    zeros (little-endian lanes), which compilers emit as movq + punpcklbw (or NEON uxtl) */
 static ALWAYS_INLINE v8i16 load8_u8(const uint8_t *p) {
@@ -92,6 +93,13 @@ static ALWAYS_INLINE v8i16 load8_u8(const uint8_t *p) {
     v2u64 v = {q, 0};
     v16u8 b = (v16u8)v, z = {0};
     return (v8i16)__builtin_shufflevector(b, z, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+}
+/* 16 bytes at p, zero-extended to 16 int16 lanes (AVX2: one vpmovzxbw); through a
+   pointer, since returning a 32-byte vector has no fixed ABI on the baseline target */
+static ALWAYS_INLINE void load16_u8(v16i16 *o, const uint8_t *p) {
+    v16u8 b;
+    memcpy(&b, p, 16);
+    *o = __builtin_convertvector(b, v16i16);
 }
 #endif
 
@@ -115,15 +123,20 @@ typedef uint16_t v16u16 __attribute__((vector_size(32)));
    vertical pass packs even | odd << 8 straight back into pixel order. The border pixels
    0 and w - 1 go to o[32 n] and o[32 n + 1]. Without vectors (or w < 34): o[x], plain. */
 #define RING_ROW(w) ((size_t)(w) + 48)
-static inline int smooth_chunks(int w) {
+/* A run of n >= 32 pixels in 32-pixel chunks, the last one overlapping its neighbour; 0
+   chunks (the plain loops) without vectors or for shorter runs. */
+static inline int chunks32(int n) {
 #ifdef HAVE_VECTOR_EXT
-    return w >= 34 ? (w - 2 + 31) / 32 : 0;
+    return n >= 32 ? (n + 31) / 32 : 0;
 #else
-    (void)w;
+    (void)n;
     return 0;
 #endif
 }
-static inline size_t chunk_start(int c, int w) { return (size_t)(1 + 32 * c < w - 33 ? 1 + 32 * c : w - 33); }
+static inline size_t chunk_at(int c, int n) { return (size_t)(32 * c < n - 32 ? 32 * c : n - 32); }
+/* the smoothing's runs are the pixels [1, w - 1), which have both neighbours */
+static inline int smooth_chunks(int w) { return chunks32(w - 2); }
+static inline size_t chunk_start(int c, int w) { return 1 + chunk_at(c, w - 2); }
 
 static void hsmooth_row(const uint8_t *restrict r, int w, uint16_t *restrict o) {
     int nch = smooth_chunks(w);
@@ -193,10 +206,169 @@ static void half_row(const uint8_t *restrict a, const uint8_t *restrict b, int w
         d[x] = (uint8_t)((a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1] + 2) >> 2);
 }
 
+/* reference.gradients at one pixel inside the frame (replicated border): the kernel never
+   stores gradient images. Selection streams |Ex| + |Ey| row by row (cellmax_row), and each
+   tracked point computes the few features its windows read (feature_window), so a frame
+   keeps only its smoothed levels (uint8), which stay in cache even at VGA. */
+static inline int32_t ex_at(const uint8_t *s, int w, int x, int y) {
+    const uint8_t *r = s + (size_t)y * w;
+    return (int32_t)r[x + 1 < w ? x + 1 : w - 1] - (int32_t)r[x > 0 ? x - 1 : 0];
+}
+static inline int32_t ey_at(const uint8_t *s, int h, int w, int x, int y) {
+    return (int32_t)s[(size_t)(y + 1 < h ? y + 1 : h - 1) * w + x] - (int32_t)s[(size_t)(y > 0 ? y - 1 : 0) * w + x];
+}
+
+/* reference.select_points and grid_points: the strongest pixel by |Ex| + |Ey| (<= 510) of
+   each cell, the first in raster order on ties. The cells tile columns [x0, x1) and rows
+   [y0, y1) in bands of `cell` rows. The rows of a smoothed frame are fed in order
+   (cellmax_row; smooth_level does it while they are still in cache), and each folds its
+   strengths into the band's per-column maximum and the first band row reaching it (kept
+   relative to the band in uint16: frames are at most 32767 px a side), so no strength is
+   stored. At a band's last row each cell reduces its columns: the maximum, then the least
+   (row, column) among the columns holding it.
+   Columns [xa, xb) have both neighbours inside the frame; with vectors they go in 32-px
+   chunks (chunk_at), and a chunk's slots are 16 for its even columns then 16 for its odd
+   ones: 32 bytes read as 16 u16 lanes give the even pixel in the low byte and the odd one
+   in the high byte, so no shuffle is needed (as in hsmooth_row). A column of two chunks
+   gets the same values in both. The border columns 0 and w - 1 (grids only) follow. */
+typedef struct {
+    int x0, x1, y0, y1, cell, nx;     /* the region and the cell size; cells per band */
+    int xa, xb, nch, nvs;             /* vector columns, their chunks and slots */
+    int16_t *cm, *ccm;                /* per slot, then per column: the band's maxima */
+    uint16_t *cr, *ccr;               /* and the first band row reaching them */
+    int16_t *best; int32_t *bx, *by;  /* per cell, row-major */
+} cellmax_t;
+
+/* scratch: 4 RING_ROW(w) uint16 of the frame's width w */
+static void cellmax_init(cellmax_t *c, int w, int x0, int x1, int y0, int y1, int cell, uint16_t *scratch,
+                         int16_t *best, int32_t *bx, int32_t *by) {
+    c->x0 = x0; c->x1 = x1; c->y0 = y0; c->y1 = y1; c->cell = cell;
+    c->nx = (x1 - x0 + cell - 1) / cell;
+    c->xa = x0 > 1 ? x0 : 1; c->xb = x1 < w - 1 ? x1 : w - 1;
+    int nv = c->xb > c->xa ? c->xb - c->xa : 0;
+    c->nch = chunks32(nv); c->nvs = c->nch ? 32 * c->nch : nv;
+    c->cm = (int16_t *)scratch; c->cr = scratch + RING_ROW(w);
+    c->ccm = (int16_t *)(scratch + 2 * RING_ROW(w)); c->ccr = scratch + 3 * RING_ROW(w);
+    c->best = best; c->bx = bx; c->by = by;
+}
+
+#ifdef HAVE_VECTOR_EXT
+typedef int16_t v32i16 __attribute__((vector_size(64)));
+/* 16 even then 16 odd lanes at src back to 32 values in column order at dst */
+static ALWAYS_INLINE void interleave32(const int16_t *src, int16_t *dst) {
+    v16i16 e, o;
+    memcpy(&e, src, 32); memcpy(&o, src + 16, 32);
+    v32i16 r = __builtin_shufflevector(e, o, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23,
+                                       8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    memcpy(dst, &r, 64);
+}
+#endif
+
+/* the band's slots back in column order, ccm/ccr[x - x0] */
+static void cellmax_unpack(cellmax_t *c) {
+    int nv = c->xb - c->xa;
+    int16_t *dm = c->ccm + (c->xa - c->x0);
+    uint16_t *dr = c->ccr + (c->xa - c->x0);
+#ifdef HAVE_VECTOR_EXT
+    for (int k = 0; k < c->nch; ++k) {  /* the overlapping last chunk rewrites the same values */
+        size_t x = chunk_at(k, nv);
+        interleave32(c->cm + 32 * k, dm + x); interleave32((int16_t *)c->cr + 32 * k, (int16_t *)dr + x);
+    }
+#endif
+    if (!c->nch)
+        for (int i = 0; i < nv; ++i) { dm[i] = c->cm[i]; dr[i] = c->cr[i]; }
+    if (c->x0 < c->xa) { c->ccm[0] = c->cm[c->nvs]; c->ccr[0] = c->cr[c->nvs]; }
+    if (c->xb < c->x1) {
+        int i = c->x1 - 1 - c->x0;
+        c->ccm[i] = c->cm[c->nvs + 1]; c->ccr[i] = c->cr[c->nvs + 1];
+    }
+}
+
+#ifdef HAVE_VECTOR_EXT
+/* fold the 16 strengths |ex| + |ey| of band row ry into the slots at cm, cr (vectors
+   passed by pointer: a 32-byte vector has no fixed ABI on the baseline target) */
+static ALWAYS_INLINE void cellmax_lanes(int16_t *cm, uint16_t *cr, const v16i16 *ex, const v16i16 *ey,
+                                        const v16i16 *ry) {
+    v16i16 sx = *ex >> 15, sy = *ey >> 15;  /* |a| = (a ^ sign) - sign */
+    v16i16 m = ((*ex ^ sx) - sx) + ((*ey ^ sy) - sy), c, q;
+    memcpy(&c, cm, 32); memcpy(&q, cr, 32);
+    v16i16 gt = m > c;  /* lanes -1 where m is a new maximum */
+    c = (m & gt) | (c & ~gt); q = (*ry & gt) | (q & ~gt);
+    memcpy(cm, &c, 32); memcpy(cr, &q, 32);
+}
+#endif
+
+static inline void cellmax_px(int16_t m, uint16_t ry, int16_t *cm, uint16_t *cr) {
+    if (m > *cm) { *cm = m; *cr = ry; }
+}
+
+/* the cells of band `band` (rows from yb) from the slots */
+static void cellmax_reduce(cellmax_t *c, int band, int yb) {
+    int n = c->x1 - c->x0;
+    cellmax_unpack(c);
+    const int16_t *cm = c->ccm;
+    const uint16_t *cr = c->ccr;
+    for (int q = 0; q < c->nx; ++q) {
+        int xs = q * c->cell, xe = xs + c->cell < n ? xs + c->cell : n;
+        int16_t b = -1;
+        for (int x = xs; x < xe; ++x) b = cm[x] > b ? cm[x] : b;
+        int bxx = xs, brow = 65536;
+        for (int x = xs; x < xe; ++x)
+            if (cm[x] == b && cr[x] < brow) { brow = cr[x]; bxx = x; }
+        size_t o = (size_t)band * c->nx + q;
+        c->best[o] = b; c->bx[o] = c->x0 + bxx; c->by[o] = yb + brow;
+    }
+}
+
+/* row y of the smoothed frame s (rows y - 1 .. y + 1 must exist) */
+static void cellmax_row(cellmax_t *c, const uint8_t *s, int h, int w, int y) {
+    if (y < c->y0 || y >= c->y1) return;
+    int band = (y - c->y0) / c->cell, yb = c->y0 + band * c->cell;
+    int ye = yb + c->cell < c->y1 ? yb + c->cell : c->y1;
+    uint16_t ry = (uint16_t)(y - yb);
+    if (y == yb) {  /* below every strength: the band's first row sets every slot */
+        for (int k = 0; k < c->nvs + 2; ++k) { c->cm[k] = -1; c->cr[k] = 0; }
+    }
+    const uint8_t *r = s + (size_t)y * w;
+    const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w, *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
+    int16_t *restrict cm = c->cm;
+    uint16_t *restrict cr = c->cr;
+    const int xa = c->xa, nv = c->xb - c->xa;
+#ifdef HAVE_VECTOR_EXT
+    const v16i16 vry = (v16i16){0} + (int16_t)ry;
+    for (int k = 0; k < c->nch; ++k) {
+        size_t x = (size_t)xa + chunk_at(k, nv);
+        v16u16 A, B, D, U;  /* bytes x+1.., x-1.. of the row; x.. below and above */
+        memcpy(&A, r + x + 1, 32); memcpy(&B, r + x - 1, 32);
+        memcpy(&D, dn + x, 32); memcpy(&U, up + x, 32);
+        v16i16 exe = (v16i16)(A & 255) - (v16i16)(B & 255), exo = (v16i16)(A >> 8) - (v16i16)(B >> 8);
+        v16i16 eye = (v16i16)(D & 255) - (v16i16)(U & 255), eyo = (v16i16)(D >> 8) - (v16i16)(U >> 8);
+        cellmax_lanes(cm + 32 * k, cr + 32 * k, &exe, &eye, &vry);
+        cellmax_lanes(cm + 32 * k + 16, cr + 32 * k + 16, &exo, &eyo, &vry);
+    }
+#endif
+    if (!c->nch)
+        for (int i = 0; i < nv; ++i) {
+            size_t x = (size_t)(xa + i);
+            int a = r[x + 1] - r[x - 1], b = dn[x] - up[x];
+            cellmax_px((int16_t)((a < 0 ? -a : a) + (b < 0 ? -b : b)), ry, cm + i, cr + i);
+        }
+    /* the border columns, Ex with the replicated border */
+    if (c->x0 < xa) cellmax_px((int16_t)(absi(ex_at(s, w, c->x0, y)) + absi(dn[c->x0] - up[c->x0])), ry, cm + c->nvs, cr + c->nvs);
+    if (c->xb < c->x1) {
+        int x = c->x1 - 1;
+        cellmax_px((int16_t)(absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x])), ry, cm + c->nvs + 1, cr + c->nvs + 1);
+    }
+    if (y == ye - 1) cellmax_reduce(c, band, yb);
+}
+
 /* dst (h x w) = smooth_u8(src) if fine_w == 0, else smooth_u8(half_u8(src)) with src the
-   finer level (row stride fine_w). scratch: 4 RING_ROW(w) uint16 (the ring, then a line). */
+   finer level (row stride fine_w). scratch: 4 RING_ROW(w) uint16 (the ring, then a line).
+   If cmx is not NULL, each output row is fed to it two rows later, once the stores of its
+   neighbours are done (a load across a store still in flight would stall), while the
+   rows are still in cache. */
 static void smooth_level(const uint8_t *src, int fine_w, int h, int w, uint8_t *restrict dst,
-                         uint16_t *scratch) {
+                         uint16_t *scratch, cellmax_t *cmx) {
     uint16_t *ring[3] = {scratch, scratch + RING_ROW(w), scratch + 2 * RING_ROW(w)};
     uint8_t *line = (uint8_t *)(scratch + 3 * RING_ROW(w));
     for (int y = -1; y < h; ++y) {
@@ -212,82 +384,14 @@ static void smooth_level(const uint8_t *src, int fine_w, int h, int w, uint8_t *
         if (y < 0) continue;
         vsmooth_row(ring[(y > 0 ? y - 1 : 0) % 3], ring[y % 3], ring[(y + 1 < h ? y + 1 : h - 1) % 3], w,
                     dst + (size_t)y * w);
+        if (cmx && y >= 2) cellmax_row(cmx, dst, h, w, y - 2);
     }
+    if (cmx)
+        for (int y = h - 2 > 0 ? h - 2 : 0; y < h; ++y) cellmax_row(cmx, dst, h, w, y);
 }
 
 static void smooth_u8(const uint8_t *src, int h, int w, uint8_t *restrict dst, uint16_t *scratch) {
-    smooth_level(src, 0, h, w, dst, scratch);
-}
-
-/* reference.gradients at one pixel inside the frame (replicated border): the kernel never
-   stores gradient images. Selection streams |Ex| + |Ey| row by row (mag_row), and each
-   tracked point computes the few features its windows read (feature_window), so a frame
-   keeps only its smoothed levels (uint8), which stay in cache even at VGA. */
-static inline int32_t ex_at(const uint8_t *s, int w, int x, int y) {
-    const uint8_t *r = s + (size_t)y * w;
-    return (int32_t)r[x + 1 < w ? x + 1 : w - 1] - (int32_t)r[x > 0 ? x - 1 : 0];
-}
-static inline int32_t ey_at(const uint8_t *s, int h, int w, int x, int y) {
-    return (int32_t)s[(size_t)(y + 1 < h ? y + 1 : h - 1) * w + x] - (int32_t)s[(size_t)(y > 0 ? y - 1 : 0) * w + x];
-}
-
-/* |Ex| + |Ey| (<= 510, the strength used to pick pixels) of row y, columns [x0, x1) */
-static void mag_row(const uint8_t *s, int h, int w, int y, int x0, int x1, int16_t *restrict out) {
-    const uint8_t *r = s + (size_t)y * w;
-    const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w, *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
-    int xa = x0 > 1 ? x0 : 1, xb = x1 < w - 1 ? x1 : w - 1;  /* columns with both neighbours */
-    for (int x = x0; x < x1 && x < xa; ++x) out[x - x0] = (int16_t)(absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x]));
-    int16_t *restrict o = out + (xa - x0);
-    size_t nv = xb > xa ? (size_t)(xb - xa) : 0, i = 0;
-#ifdef HAVE_VECTOR_EXT
-    for (; i + 8 <= nv; i += 8) {
-        size_t x = (size_t)xa + i;
-        v8i16 a = load8_u8(r + x + 1) - load8_u8(r + x - 1), b = load8_u8(dn + x) - load8_u8(up + x);
-        v8i16 sa = a >> 15, sb = b >> 15;  /* |a| = (a ^ sign) - sign */
-        v8i16 m = ((a ^ sa) - sa) + ((b ^ sb) - sb);
-        memcpy(o + i, &m, 16);
-    }
-#endif
-    for (; i < nv; ++i) {
-        size_t x = (size_t)xa + i;
-        int a = r[x + 1] - r[x - 1], b = dn[x] - up[x];
-        o[i] = (int16_t)((a < 0 ? -a : a) + (b < 0 ? -b : b));
-    }
-    for (int x = xb > xa ? xb : xa; x < x1; ++x) out[x - x0] = (int16_t)(absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x]));
-}
-
-/* The strongest pixel of each cell of one band of cells, first in raster order on ties
-   (reference.select_points and grid_points). Cell c spans columns [x0 + c*cell, min(x0 + (c+1)*cell,
-   x1)) and the band rows [y0, y1). One pass down the band keeps, per column, its maximum
-   and the first row reaching it (long loops over the row, which vectorise); then each cell
-   reduces its columns: the maximum, and the least (row, column) among columns that hold it.
-   Rows are kept relative to y0 in uint16: bands are shorter than 65536 rows (frames are at
-   most 32767 px a side). cm, cr, m: scratch of x1 - x0. */
-static void band_argmax(const uint8_t *s, int h, int w, int x0, int x1, int y0, int y1, int cell,
-                        int16_t *restrict cm, uint16_t *restrict cr, int16_t *restrict m,
-                        int16_t *best, int32_t *bx, int32_t *by) {
-    size_t n = (size_t)(x1 - x0);
-    mag_row(s, h, w, y0, x0, x1, cm);
-    memset(cr, 0, n * sizeof(uint16_t));
-    for (int y = y0 + 1; y < y1; ++y) {
-        mag_row(s, h, w, y, x0, x1, m);
-        uint16_t ry = (uint16_t)(y - y0);
-        for (size_t x = 0; x < n; ++x) {
-            int gt = m[x] > cm[x];
-            cm[x] = gt ? m[x] : cm[x];
-            cr[x] = gt ? ry : cr[x];
-        }
-    }
-    int ncell = (int)((n + (size_t)cell - 1) / (size_t)cell);
-    for (int c = 0; c < ncell; ++c) {
-        int xs = c * cell, xe = xs + cell < (int)n ? xs + cell : (int)n;
-        int16_t b = -1;
-        for (int x = xs; x < xe; ++x) b = cm[x] > b ? cm[x] : b;
-        int bxx = xs, brow = 65536;
-        for (int x = xs; x < xe; ++x)
-            if (cm[x] == b && cr[x] < brow) { brow = cr[x]; bxx = x; }
-        best[c] = b; bx[c] = x0 + bxx; by[c] = y0 + brow;
-    }
+    smooth_level(src, 0, h, w, dst, scratch, NULL);
 }
 
 static int levels_used(int h, int w, int levels) {
@@ -296,40 +400,42 @@ static int levels_used(int h, int w, int levels) {
     return n;
 }
 
-/* reference.select_points on the smoothed frame s; returns the count, writes x, y in cell order */
-static int select_points(const uint8_t *s, int h, int w, const params_t *p,
-                         int margin, int32_t *xs, int32_t *ys, int cap) {
+/* reference.select_points in two steps: select_begin sizes the cells of the interior (a
+   margin left out) and sets up c, which the smoothing of level 0's prev feeds; select_end
+   keeps the cells at least min_gradient and, if more than max_points (and cap) qualify,
+   the strongest (the earlier cells on ties at the cut), x, y in cell order. select_begin
+   returns 1 if there is no interior (no points), -1 on allocation failure, else 0. */
+static int select_begin(cellmax_t *c, int h, int w, const params_t *p, int margin, uint16_t *scratch) {
     int ih = h - 2 * margin, iw = w - 2 * margin;
-    if (ih <= 0 || iw <= 0) return 0;
+    if (ih <= 0 || iw <= 0) return 1;
     int cell = p->cell_px;
     if (cell <= 0) {
-        int64_t c = isqrt64(((int64_t)ih * iw) / p->max_points);
-        cell = c < 1 ? 1 : (int)c;
+        int64_t q = isqrt64(((int64_t)ih * iw) / p->max_points);
+        cell = q < 1 ? 1 : (int)q;
     }
-    int ny = (ih + cell - 1) / cell, nx = (iw + cell - 1) / cell;
-    size_t ncell = (size_t)ny * nx;
-    int32_t *bx = malloc(ncell * sizeof(int32_t)), *by = malloc(ncell * sizeof(int32_t));
-    int16_t *bm = malloc(ncell * sizeof(int16_t)), *cm = malloc(2 * (size_t)iw * sizeof(int16_t));
-    uint16_t *cr = malloc((size_t)iw * sizeof(uint16_t));
-    if (!bx || !by || !bm || !cm || !cr) { free(bx); free(by); free(bm); free(cm); free(cr); return -1; }
+    size_t ncell = (size_t)((ih + cell - 1) / cell) * (size_t)((iw + cell - 1) / cell);
+    int32_t *b = malloc(ncell * (2 * sizeof(int32_t) + sizeof(int16_t)));
+    if (!b) return -1;
+    cellmax_init(c, w, margin, margin + iw, margin, margin + ih, cell, scratch,
+                 (int16_t *)(b + 2 * ncell), b, b + ncell);
+    return 0;
+}
+
+static int select_end(cellmax_t *c, const params_t *p, int32_t *xs, int32_t *ys, int cap) {
+    int ncell = ((c->y1 - c->y0 + c->cell - 1) / c->cell) * c->nx;
+    int32_t *bx = c->bx, *by = c->by;
+    int16_t *bm = c->best;
     int n = 0;
     int64_t hist[511];
     memset(hist, 0, sizeof hist);
-    for (int cy = 0; cy < ny; ++cy) {
-        int y1 = clampi((cy + 1) * cell, 0, ih) + margin;
-        /* the band's cells land at bx/by/bm + n; those below min_gradient are squeezed out */
-        band_argmax(s, h, w, margin, margin + iw, cy * cell + margin, y1, cell, cm, cr, cm + iw,
-                    bm + n, bx + n, by + n);
-        for (int cx = 0, k = n; cx < nx; ++cx, ++k) {
-            int best = bm[k];
-            if (best >= p->min_gradient) {
-                bx[n] = bx[k]; by[n] = by[k]; bm[n] = (int16_t)best;
-                hist[best]++;
-                ++n;
-            }
+    for (int k = 0; k < ncell; ++k) {  /* squeeze out the cells below min_gradient */
+        int best = bm[k];
+        if (best >= p->min_gradient) {
+            bx[n] = bx[k]; by[n] = by[k]; bm[n] = (int16_t)best;
+            hist[best]++;
+            ++n;
         }
     }
-    free(cm); free(cr);
     int k = p->max_points < cap ? p->max_points : cap, out = 0;
     if (n <= k) {
         memcpy(xs, bx, n * sizeof(int32_t)); memcpy(ys, by, n * sizeof(int32_t)); out = n;
@@ -342,7 +448,7 @@ static int select_points(const uint8_t *s, int h, int w, const params_t *p,
             if (bm[i] > t || (bm[i] == t && ties-- > 0)) { xs[out] = bx[i]; ys[out] = by[i]; ++out; }
         }
     }
-    free(bx); free(by); free(bm);
+    free(bx);  /* the block select_begin allocated */
     return out;
 }
 
@@ -579,25 +685,57 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     int32_t et = 2 * ((int32_t)L->s1[(size_t)clampi(y + iv0, 0, h - 1) * w + clampi(x + iu0, 0, w - 1)]
                       - (int32_t)L->s0[o0]);
     uint8_t mask[GE_MAX * GE_MAX];
-    int16_t list[2 * (2 * MAX_SEARCH_RADIUS + 1)];  /* the candidates' grid indices k */
+    /* the candidates as v << 6 | u (ge <= 33): decoding them needs no division by ge */
+    int16_t list[2 * (2 * MAX_SEARCH_RADIUS + 1)];
     memset(mask, 0, (size_t)ge * ge);
-    /* rows: c(u) = fx*u + base along u; columns: c(v) = fy*v + base along v. The sign of
-       a linear c changes at most once; its place m (first index with c(m), c(m-1) of
-       different sign) comes from one floor division instead of a scan. */
+    /* rows: c(u) = fx u + base_l along u (base_l = fy l + et); columns: c(v) = fy v + base_l
+       along v. A linear c changes sign at most once; its place m is the first index whose
+       c(m), c(m - 1) differ in sign (c >= 0 versus c < 0). */
     int count = 0;
     for (int pass = 0; pass < 2; ++pass) {
         int32_t slope = pass == 0 ? fx : fy, cross = pass == 0 ? fy : fx;
         if (slope == 0) continue;
+#ifdef HAVE_VECTOR_EXT
+        /* 8 lines at once in int16 lanes (|c| <= 255 (2N + 8) + 511 < 2^15 for N <= 15, the
+           unused lanes of the last chunk included), no division:
+           m is -n - 1 plus the number of indices in [-n - 1, n + 1] before the change, which
+           with the slope's sign folded in are those with a u + b < 0, a = |slope| (c < 0
+           for a rising c, -c - 1 < 0, i.e. c >= 0, for a falling one) */
+        const int16_t a = (int16_t)absi(slope), sl = (int16_t)slope;
+        const v8i16 lane = {0, 1, 2, 3, 4, 5, 6, 7};
+        for (int l0 = -n; l0 <= n; l0 += 8) {
+            v8i16 l = lane + (int16_t)l0, base = l * (int16_t)cross + (int16_t)et;
+            v8i16 c = (slope > 0 ? base : -base - 1) - (int16_t)(a * (n + 1)), before = {0};
+            for (int u = -n - 1; u <= n + 1; ++u, c += a) before -= c < 0;  /* c = a u + b */
+            v8i16 m = before - (int16_t)(n + 1), cm = m * sl + base, cp = cm - sl;
+            v8i16 sm = cm >> 15, sp = cp >> 15;
+            v8i16 pick = m + (((cm ^ sm) - sm) > ((cp ^ sp) - sp));  /* m - 1 if |c(m)| > |c(m - 1)| */
+            v8i16 lo = (v8i16){0} - (int16_t)n, hi = (v8i16){0} + (int16_t)n;
+            v8i16 under = pick < lo, over = pick > hi;
+            pick = (pick & ~(under | over)) | (lo & under) | (hi & over);
+            v8i16 gu = pass == 0 ? pick : l, gv = pass == 0 ? l : pick;  /* grid u, v - n - 1 */
+            gu += (int16_t)(n + 1); gv += (int16_t)(n + 1);
+            v8i16 k = gv * (int16_t)ge + gu, uv = (gv << 6) | gu;
+            v8i16 ok = (before >= 1) & (before <= (int16_t)(2 * n + 2)) & (l <= (int16_t)n);
+            for (int i = 0; i < 8; ++i) {
+                if (!ok[i]) continue;
+                if (!mask[k[i]]) list[count++] = uv[i];
+                mask[k[i]] = 1;
+            }
+        }
+#else
+        /* one floor division per line instead of a scan */
         for (int l = -n; l <= n; ++l) {
             int32_t base = cross * l + et;
             int32_t m = slope > 0 ? -floordiv(base, slope) : floordiv(base, -slope) + 1;
             if (m < -n || m > n + 1) continue;
             int32_t cm = slope * m + base, cp = cm - slope;
             int pick = clampi(absi(cm) <= absi(cp) ? m : m - 1, -n, n);
-            int k = pass == 0 ? (l + n + 1) * ge + pick + n + 1 : (pick + n + 1) * ge + l + n + 1;
-            if (!mask[k]) list[count++] = (int16_t)k;
+            int gu = (pass == 0 ? pick : l) + n + 1, gv = (pass == 0 ? l : pick) + n + 1, k = gv * ge + gu;
+            if (!mask[k]) list[count++] = (int16_t)(gv << 6 | gu);
             mask[k] = 1;
         }
+#endif
     }
     if (count == 0) {
         int bestc = -1, bi = 0;
@@ -606,7 +744,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
                 int c = absi(fx * u + fy * v + et);
                 if (bestc < 0 || c < bestc) { bestc = c; bi = (v + n + 1) * ge + u + n + 1; }
             }
-        mask[bi] = 1; list[0] = (int16_t)bi; count = 1;
+        mask[bi] = 1; list[0] = (int16_t)((bi / ge) << 6 | bi % ge); count = 1;
     }
     /* the template (prev's features on the patch) and curr's features on every position
        the extended grid's patches cover, one spare column so 3x3 rows read 4 lanes */
@@ -621,13 +759,12 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     feature_window(L->s1, h, w, x + iu0 - n - 1 - pr, y + iv0 - n - 1 - pr, cs, ge + side - 1, c1x, c1y);
     int32_t cost[GE_MAX * GE_MAX];
     /* the least cost, the first in raster order (the least k) on ties */
-    int32_t bestcost = INT32_MAX; int bk = GE_MAX * GE_MAX;
+    int32_t bestcost = INT32_MAX; int bk = GE_MAX * GE_MAX, bu = 0, bv = 0;
     for (int c = 0; c < count; ++c) {
-        int k = list[c], u = k % ge, v = k / ge;
+        int u = list[c] & 63, v = list[c] >> 6, k = v * ge + u;
         cost[k] = patch_cost(c1x + v * cs + u, c1y + v * cs + u, cs, side, f0x, f0y, t3);
-        if (cost[k] < bestcost || (cost[k] == bestcost && k < bk)) { bestcost = cost[k]; bk = k; }
+        if (cost[k] < bestcost || (cost[k] == bestcost && k < bk)) { bestcost = cost[k]; bk = k; bu = u; bv = v; }
     }
-    int bu = bk % ge, bv = bk / ge;
     int extra = 0;
     static const int nb[4][2] = {{-1, 0}, {1, 0}, {0, -1}, {0, 1}};
     for (int q = 0; q < 4; ++q) {
@@ -682,13 +819,45 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
     level_t lv[MAX_LEVELS];
     size_t total = 0;
     for (int k = 0; k < nl; ++k) total += (size_t)(h >> k) * (w >> k);
+    /* the coarse grids (reference.grid_cell_size_px) */
+    int G = p->grid_cell_px;
+    if (G <= 0) {
+        int q = p->max_points / 4;
+        int64_t c = isqrt64(((int64_t)(h >> 1) * (w >> 1)) / (q > 1 ? q : 1));
+        G = c < 4 ? 4 : (int)c;
+    }
+    int gny[MAX_LEVELS], gnx[MAX_LEVELS];
+    size_t gcells = 0;
+    for (int k = 1; k < nl; ++k) {
+        gny[k] = ((h >> k) + G - 1) / G; gnx[k] = ((w >> k) + G - 1) / G;
+        gcells += (size_t)gny[k] * gnx[k];
+    }
     /* per level: s0, s1 (u8), then a zeroed pad: the Gauss-Newton rows read up to 16
-       bytes past a window row (lanes nobody uses). Scratch: four RING_ROW(w) uint16
-       (smooth_level's ring and line; band_argmax's column maxima). */
+       bytes past a window row (lanes nobody uses). Scratch: eight RING_ROW(w) uint16
+       (smooth_level's ring and line, then the cell maxima's). Per coarse cell: u, v, mu,
+       mv (int32) and its strength (int16); the cells' strongest pixels go to mu, mv, which
+       are scratch until the median needs them. */
     uint8_t *u8buf = malloc(2 * total + 64);
-    uint16_t *tmp = malloc(4 * RING_ROW(w) * sizeof(uint16_t));
-    if (!u8buf || !tmp) { free(u8buf); free(tmp); return -1; }
+    uint16_t *tmp = malloc(8 * RING_ROW(w) * sizeof(uint16_t));
+    int32_t *gbuf = malloc(gcells * (4 * sizeof(int32_t) + sizeof(int16_t)) + 1);
+    if (!u8buf || !tmp || !gbuf) { free(u8buf); free(tmp); free(gbuf); return -1; }
     memset(u8buf + 2 * total, 0, 64);
+    cellmax_t sel, grid[MAX_LEVELS];
+    int32_t *gu[MAX_LEVELS];
+    int16_t *gbm = (int16_t *)(gbuf + 4 * gcells);
+    for (int k = 1, off = 0; k < nl; ++k) {
+        int nc = gny[k] * gnx[k];
+        gu[k] = gbuf + 4 * (size_t)off;
+        cellmax_init(&grid[k], w >> k, 0, w >> k, 0, h >> k, G, tmp + 4 * RING_ROW(w), gbm + off,
+                     gu[k] + 2 * nc, gu[k] + 3 * nc);
+        off += nc;
+    }
+    int sel_state = 1;  /* select_begin's result; 1: the caller's points, or no interior */
+    if (!pts) {
+        int margin = (p->patch_radius > p->refine_radius ? p->patch_radius : p->refine_radius) + 1;
+        sel_state = select_begin(&sel, h, w, p, margin, tmp + 4 * RING_ROW(w));
+        if (sel_state < 0) { free(u8buf); free(tmp); free(gbuf); return -1; }
+    }
     size_t off = 0;
     for (int k = 0; k < nl; ++k) {
         int hk = h >> k, wk = w >> k;
@@ -696,54 +865,39 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         level_t *L = &lv[k];
         L->h = hk; L->w = wk;
         L->s0 = u8buf + 2 * off; L->s1 = L->s0 + sz;
+        /* prev's smoothing feeds the level's cells: the selection at 0, the grid above */
+        cellmax_t *cmx = k ? &grid[k] : (sel_state == 0 ? &sel : NULL);
         if (k == 0) {
-            smooth_level(prev, 0, hk, wk, L->s0, tmp);
-            smooth_level(curr, 0, hk, wk, L->s1, tmp);
+            smooth_level(prev, 0, hk, wk, L->s0, tmp, cmx);
+            smooth_level(curr, 0, hk, wk, L->s1, tmp, NULL);
         } else {
-            smooth_level(lv[k - 1].s0, lv[k - 1].w, hk, wk, L->s0, tmp);
-            smooth_level(lv[k - 1].s1, lv[k - 1].w, hk, wk, L->s1, tmp);
+            smooth_level(lv[k - 1].s0, lv[k - 1].w, hk, wk, L->s0, tmp, cmx);
+            smooth_level(lv[k - 1].s1, lv[k - 1].w, hk, wk, L->s1, tmp, NULL);
         }
         off += sz;
     }
-    int np;
+    int np = 0;
     if (pts) {
         np = npts;
         for (int i = 0; i < np; ++i) { o->x[i] = pts[2 * i]; o->y[i] = pts[2 * i + 1]; }
-    } else {
-        int margin = (p->patch_radius > p->refine_radius ? p->patch_radius : p->refine_radius) + 1;
-        np = select_points(lv[0].s0, h, w, p, margin, o->x, o->y, cap);
-        if (np < 0) { free(u8buf); free(tmp); return -1; }
+    } else if (sel_state == 0) {
+        np = select_end(&sel, p, o->x, o->y, cap);
     }
     /* coarse levels: one point per grid cell, median-filtered (reference.track) */
-    int G = p->grid_cell_px, gny = 0, gnx = 0;
-    if (G <= 0) {  /* reference.grid_cell_size_px */
-        int q = p->max_points / 4;
-        int64_t c = isqrt64(((int64_t)(h >> 1) * (w >> 1)) / (q > 1 ? q : 1));
-        G = c < 4 ? 4 : (int)c;
-    }
-    int32_t *grid_u = NULL, *grid_v = NULL;
+    const int32_t *grid_u = NULL, *grid_v = NULL;
+    int pny = 0, pnx = 0;  /* the coarser grid's shape */
     int coarse_iters = p->refine_iters < p->coarse_refine_iters ? p->refine_iters : p->coarse_refine_iters;
     for (int k = nl - 1; k >= 1; --k) {
         const level_t *L = &lv[k];
-        int ny = (L->h + G - 1) / G, nx = (L->w + G - 1) / G, nc = ny * nx;
-        /* u, v, mu, mv (int32) and the cells' strengths (int16) */
-        int32_t *u = malloc((size_t)nc * 4 * sizeof(int32_t) + (size_t)nc * sizeof(int16_t));
-        if (!u) { free(grid_u); free(u8buf); free(tmp); return -1; }
-        int32_t *v = u + nc, *mu = u + 2 * nc, *mv = u + 3 * nc;
-        /* the cells' strongest pixels (reference.grid_points), band by band into mu/mv
-           as scratch before the median needs them */
-        int32_t *gbx = mu, *gby = mv;
-        int16_t *gbm = (int16_t *)(u + 4 * nc), *cm = (int16_t *)tmp, *m = cm + L->w;
-        uint16_t *cr = (uint16_t *)(m + L->w);
-        for (int cy = 0; cy < ny; ++cy)
-            band_argmax(L->s0, L->h, L->w, 0, L->w, cy * G, clampi((cy + 1) * G, 0, L->h), G,
-                        cm, cr, m, gbm + cy * nx, gbx + cy * nx, gby + cy * nx);
+        int ny = gny[k], nx = gnx[k], nc = ny * nx;
+        int32_t *u = gu[k], *v = u + nc, *mu = u + 2 * nc, *mv = u + 3 * nc;
+        const int32_t *gbx = mu, *gby = mv;
         for (int c = 0; c < nc; ++c) {
             int bx = gbx[c], by = gby[c];
             int32_t du = 0, dv = 0;
             if (grid_u) {
-                int py = clampi((by >> 1) / G, 0, gny - 1), px = clampi((bx >> 1) / G, 0, gnx - 1);
-                du = 2 * grid_u[py * gnx + px]; dv = 2 * grid_v[py * gnx + px];
+                int py = clampi((by >> 1) / G, 0, pny - 1), px = clampi((bx >> 1) / G, 0, pnx - 1);
+                du = 2 * grid_u[py * pnx + px]; dv = 2 * grid_v[py * pnx + px];
             }
             int nc_, ne_; refine_out_t ro;
             track_level(L, bx, by, p, coarse_iters, &du, &dv, &nc_, &ne_, &ro);
@@ -751,26 +905,21 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         }
         median3x3(u, ny, nx, mu);
         median3x3(v, ny, nx, mv);
-        free(grid_u);
-        /* keep the filtered grid: move it to the front of the block */
-        memmove(u, mu, (size_t)nc * sizeof(int32_t));
-        memmove(u + nc, mv, (size_t)nc * sizeof(int32_t));
-        grid_u = u; grid_v = u + nc; gny = ny; gnx = nx;
+        grid_u = mu; grid_v = mv; pny = ny; pnx = nx;
     }
     for (int i = 0; i < np; ++i) {
         int32_t du = 0, dv = 0;
         int nc = 0, ne = 0;
         refine_out_t ro = {0, 0, 0};
         if (grid_u) {
-            int py = clampi((o->y[i] >> 1) / G, 0, gny - 1), px = clampi((o->x[i] >> 1) / G, 0, gnx - 1);
-            du = 2 * grid_u[py * gnx + px]; dv = 2 * grid_v[py * gnx + px];
+            int py = clampi((o->y[i] >> 1) / G, 0, pny - 1), px = clampi((o->x[i] >> 1) / G, 0, pnx - 1);
+            du = 2 * grid_u[py * pnx + px]; dv = 2 * grid_v[py * pnx + px];
         }
         track_level(&lv[0], o->x[i], o->y[i], p, p->refine_iters, &du, &dv, &nc, &ne, &ro);
         o->u[i] = du; o->v[i] = dv; o->q[i] = quality_of(&ro, p->refine_radius);
         o->cand[i] = nc; o->eval[i] = ne;
     }
-    free(grid_u);
-    free(u8buf); free(tmp);
+    free(gbuf); free(u8buf); free(tmp);
     return np;
 }
 

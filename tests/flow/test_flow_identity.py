@@ -119,3 +119,39 @@ def test_c_equals_reference_across_row_chunk_widths(size):
     dense = FlowParams(levels=3, min_gradient=0, max_points=1 << 16, cell_px=1, grid_cell_px=1,
                        refine_radius=2)
     assert_identical(dense, prev, curr)
+
+
+# The selection's cell maxima go 32 columns at a time over the interior (w - 2 x margin
+# columns; margin 3 here): interiors of 31 to 33 and 63 to 65 px, with cells that straddle
+# the chunks (5 px) and a pixel per cell (1 px), strongest-pixel ties included ("flat").
+@pytest.mark.parametrize("w", [37, 38, 39, 69, 70, 71])
+@pytest.mark.parametrize("cell", [1, 5])
+@pytest.mark.parametrize("kind", ["texture", "flat"])
+def test_c_equals_reference_across_selection_chunk_widths(w, cell, kind):
+    h = 29
+    base = synth.texture(h, w, seed=w)
+    rng = np.random.default_rng(cell)
+    prev = synth.to_u8(base, 2.0, rng)
+    if kind == "flat":  # two grey levels: many cells whose strongest pixels tie
+        prev = np.where(prev > 128, 200, 40).astype(np.uint8)
+    curr = synth.to_u8(synth.translate(base, -0.8, 1.4), 2.0, rng)
+    params = FlowParams(levels=2, min_gradient=0, max_points=1 << 16, cell_px=cell,
+                        grid_cell_px=3, refine_radius=2)
+    assert_identical(params, prev, curr)
+
+
+# The eq. 4 candidates are counted 8 lines at a time in int16 lanes: the largest search
+# radius (31 lines, four chunks) with saturated 0/255 frames, which give the largest
+# gradients and temporal differences, and so the largest |c| = |Ex u + Ey v + Et|.
+@pytest.mark.parametrize("radius", [7, 8, 15])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_c_equals_reference_at_large_search_radii(radius, seed):
+    rng = np.random.default_rng(seed)
+    prev = (rng.integers(0, 2, (48, 56)) * 255).astype(np.uint8)
+    curr = (rng.integers(0, 2, (48, 56)) * 255).astype(np.uint8)
+    params = FlowParams(search_radius=radius, levels=1, min_gradient=0, max_points=200)
+    assert_identical(params, prev, curr)
+    base = synth.texture(48, 56, seed=seed)
+    prev = synth.to_u8(base, 2.0, rng)
+    curr = synth.to_u8(synth.translate(base, 5.5, -4.5), 2.0, rng)
+    assert_identical(FlowParams(search_radius=radius, levels=2, min_gradient=0, max_points=200), prev, curr)
