@@ -257,6 +257,10 @@ class GuideRobot:
         self.emit("safety", verdict=a.verdict.name.lower(), causes=list(codes), needs_go=a.needs_go)
         ia, now = self.interaction, self.now_ns
         for cause in new:
+            if cause.code in CONTACT_CAUSES:
+                # what it ran into is there, seen or not: the next move goes round it
+                self.perception.remember_contact(
+                    self.guidance.sweep.contact_points(self.command.v_mps, self.command.omega_rps), now)
             if cause.code.endswith("-waiting") or cause.code in ("starting", "user-stop"):
                 continue
             if cause.verdict == Verdict.FAULT:

@@ -2,7 +2,7 @@
 a corner, or along a wall with something ahead: a turn on the spot swings its square body's
 corners into the wall). Standing there for ever leaves a blind user stranded, so after
 `back_wait_s` it announces that it backs up, waits `back_lead_s` for the user to step back,
-and backs up slowly until a turn on the spot is clear again (the caller stops asking), at
+and backs up slowly until a turn on the spot is clear again, and `back_spare_m` more, at
 most `back_max_m`, and never into a remembered obstacle or while the user pushes the handle
 in (the lower limit switch: they are not stepping back). Then it asks the user for help."""
 from __future__ import annotations
@@ -29,6 +29,7 @@ class BackingUp:
         self._announced_ns: int | None = None
         self._start_xy: tuple[float, float] | None = None
         self._asked_ns: int | None = None
+        self._clear_xy: tuple[float, float] | None = None   # where a quarter turn first had room
 
     @property
     def active(self) -> bool:
@@ -48,7 +49,10 @@ class BackingUp:
         at a time, with a new announcement each time)."""
         gc = self.gc
         if self.backing:
-            if turn_clear:
+            if turn_clear and self._clear_xy is None:
+                self._clear_xy = xy
+            # then back_spare_m more: what it remembers (a contact above all) is known to a few cm
+            if self._clear_xy is not None and math.dist(xy, self._clear_xy) >= gc.back_spare_m:
                 self.reset()
                 return None
             backed = math.hypot(xy[0] - self._start_xy[0], xy[1] - self._start_xy[1])

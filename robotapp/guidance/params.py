@@ -62,6 +62,7 @@ class GuideConfig:
     back_wait_s: float = setting(2.0, ge=0, doc="boxed in this long: announce backing up")
     back_lead_s: float = setting(1.5, ge=0, doc="... and back up this long after the announcement (the user steps back)")
     back_speed_mps: float = setting(0.1, gt=0, le=0.3, doc="backing-up speed")
+    back_spare_m: float = setting(0.04, ge=0, le=0.2, doc="... and this much more once a quarter turn has room")
     back_max_m: float = setting(0.3, gt=0, le=1.0, doc="back up at most this far, then ask the user for help")
     back_remind_s: float = setting(15.0, gt=0, doc="while boxed in and backed up as far as allowed, ask again this often")
     # corridor mode (seed 002 section 4.2)

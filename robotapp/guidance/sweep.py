@@ -45,6 +45,26 @@ class BodySweep:
             poses.append((x, y, math.cos(yaw), math.sin(yaw)))
         return tuple(np.array(col)[:, None] for col in zip(*poses))
 
+    def contact_points(self, v_mps: float, omega_rps: float, spacing_m: float = 0.05) -> np.ndarray:
+        """Where the body touches what it ran into, moving at (v, omega): robot-frame points
+        just beyond the leading edge (the front walking forward, the back backing), or, for
+        a turn on the spot, beyond the two corners that lead the swing. Just beyond the
+        margin: a point under the grown footprint is taken for noise by hits()."""
+        gap_m = self.margin_m + 0.005
+        front, back = self.offset_m + self.half_length_m, self.offset_m - self.half_length_m
+        w = self.half_width_m
+        if abs(v_mps) < 0.05 and abs(omega_rps) > 0.1:
+            points = []
+            for x, y in ((front, w), (back, -w)):              # the corners that lead a left turn
+                x, y = (x, y) if omega_rps > 0 else (x, -y)
+                r = math.hypot(x, y)
+                tx, ty = -y * math.copysign(1.0, omega_rps) / r, x * math.copysign(1.0, omega_rps) / r
+                points.append((x + gap_m * tx, y + gap_m * ty))
+            return np.array(points)
+        edge = front + gap_m if v_mps >= 0 else back - gap_m
+        ys = np.linspace(-w, w, max(2, int(round(2 * w / spacing_m)) + 1))
+        return np.stack([np.full(ys.shape, edge), ys], axis=1)
+
     def horizon(self, omega_rps: float) -> float:
         """How far ahead a motion is checked: a slow turn goes on turning, so it is checked
         at least min_turn_rad round (within four horizons)."""

@@ -58,7 +58,8 @@ class ObstacleMemory:
         ij = np.floor(xy / self.cell_m).astype(np.int64)
         return ((ij[:, 0] & 0xFFFFFFF) << 28) | (ij[:, 1] & 0xFFFFFFF)
 
-    def add(self, xy_odom: np.ndarray, t_ns: int) -> None:
+    def add(self, xy_odom: np.ndarray, t_ns: int, certain: bool = False) -> None:
+        """Evidence of this frame; `certain` (a contact, not a view) counts as confirmed at once."""
         xy_odom = xy_odom[np.isfinite(xy_odom).all(axis=1)] if len(xy_odom) else xy_odom
         if len(xy_odom) == 0:
             return
@@ -71,7 +72,7 @@ class ObstacleMemory:
             j = self._slot.get(k)
             if j is not None and np.isfinite(self.xy[j, 0]):
                 self.xy[j] += 0.3 * (m - self.xy[j])
-                self.frames[j] += 1
+                self.frames[j] = max(self.frames[j] + 1, self.min_frames if certain else 0)
                 self.t_ns[j] = t_ns
                 continue
             j = self._i
@@ -79,7 +80,7 @@ class ObstacleMemory:
             if np.isfinite(self.xy[j, 0]):
                 self._slot.pop(int(self.key[j]), None)
             self.xy[j] = m
-            self.frames[j] = 1
+            self.frames[j] = self.min_frames if certain else 1
             self.t_ns[j] = t_ns
             self.key[j] = k
             self._slot[k] = j

@@ -170,6 +170,12 @@ class Perception:
         rot_px = abs(self.ego.yaw_rate_rps) * dt * self.cam.fx
         return max(1, int(self.pc.seed_max_rotation_px / max(rot_px, 1e-6)))
 
+    def remember_contact(self, xy_robot: np.ndarray, t_ns: int) -> None:
+        """Where the body touched something (a bump, a stalled wheel): an obstacle for certain,
+        even one the camera cannot see (a bare wall, glass), so that the next move is planned
+        around it (robot-frame points at the tick's pose)."""
+        self.memory.add(to_odom(np.asarray(xy_robot, float).reshape(-1, 2), self.ego.pose_at(t_ns)), t_ns, certain=True)
+
     def reset_memory(self) -> None:
         self.memory.clear()
         self.free.clear()

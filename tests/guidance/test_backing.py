@@ -81,3 +81,50 @@ def test_it_does_not_back_into_what_it_remembers_behind():
     log = drive(Guidance(GC, DRIVE, (320, 240), ear), pts, 8.0)
     assert min(x for _, x, _, _ in log) > -0.03
     assert "boxed in. please pull me back a step" in ear.said
+
+
+
+def test_after_a_bump_the_contact_is_remembered_and_go_backs_up_before_turning_round():
+    """soak-hall, 367 s: the robot walked into a bare wall; on go it turned round on the spot,
+    swung its corner into the same wall (a wheel stall), and so on at every go. What it
+    touched is now an obstacle in its memory: the turn round is boxed in, so it backs up first."""
+    import dataclasses
+
+    from hal.board import build_hal
+    from robotapp.app import App
+    from robotapp.config import load_board
+    config = load_board("mock")
+    hal = build_hal(config.devices, config.path)
+    app = App(hal, config)
+    t0 = hal.clock.now_ns()
+    hal.speech_in.say(t0 + 100 * MS, "go")
+    hal.speech_in.say(t0 + 2500 * MS, "go")
+    read = hal.gyro.read
+
+    def bumped():                          # one sample of a hard knock at 1.5 s
+        s = read()
+        if s is not None and t0 + 1500 * MS <= s.t_ns < t0 + 1540 * MS:
+            return dataclasses.replace(s, accel_mps2=(40.0, 0.0, 9.81))
+        return s
+    hal.gyro.read = bumped
+    seen = {}
+
+    def at_tick_60(robot):                 # just after the bump
+        if robot.ticks == 60:
+            seen["mem"] = robot.perception.memory.points_robot(robot.perception.pose_now(robot.now_ns))
+    app.after_tick.append(at_tick_60)
+    app.run(240, close_hal=False)          # the second go at 2.5 s, then 2 s boxed in, 1.5 s lead
+    robot = app.robot
+    assert any(e["kind"] == "safety" and "bump" in e["causes"] for e in robot.events)
+    mem = seen["mem"]
+    front = DRIVE.footprint_length_m / 2
+    touched = mem[(mem[:, 0] > front) & (mem[:, 0] < front + 0.1) & (np.abs(mem[:, 1]) < DRIVE.footprint_width_m / 2)]
+    assert len(touched) >= 2, mem
+    said = hal.speech_out.texts() + [m.text for m in robot.interaction._queue]
+    assert "boxed in. backing up, step back" in said
+    back = [(t, c) for t, c in hal.drive.commands if c[0] < 0 and c[1] < 0]
+    assert back and all(t > t0 + (2500 + 1000 * (GC.back_wait_s + GC.back_lead_s)) * MS for t, _ in back)
+    # then the turn round on the spot (the mock's gyro does not turn with the wheels: it ends there)
+    t_back = back[-1][0]
+    assert any(t > t_back and c[0] * c[1] < 0 for t, c in hal.drive.commands)
+    hal.close()
