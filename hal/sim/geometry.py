@@ -248,3 +248,37 @@ def circle_clearance(x: float, y: float, r: float, seg_a: np.ndarray, seg_e: np.
         if d[i] < best:
             best, which = float(d[i]), len(seg_a) + i
     return best, which
+
+
+def ray_distance(x: float, y: float, yaw: float, seg_a: np.ndarray, seg_e: np.ndarray,
+                 circ_c: np.ndarray, circ_r: np.ndarray) -> float:
+    """Distance from (x, y) along heading yaw to the first segment or circle the ray meets
+    (math.inf when it meets none; 0 from inside a circle)."""
+    dx, dy = math.cos(yaw), math.sin(yaw)
+    best = math.inf
+    if len(seg_a):
+        # x + t d = a + w e: Cramer's rule on [d, -e] (t, w) = a - x
+        ax, ay = seg_a[:, 0] - x, seg_a[:, 1] - y
+        ex, ey = seg_e[:, 0], seg_e[:, 1]
+        det = ex * dy - ey * dx
+        ok = np.abs(det) > 1e-12
+        det = np.where(ok, det, 1.0)
+        t = (ex * ay - ey * ax) / det
+        w = (dx * ay - dy * ax) / det
+        hit = ok & (t >= 0) & (w >= 0) & (w <= 1)
+        if hit.any():
+            best = float(t[hit].min())
+    if len(circ_c):
+        # |x + t d - c| = r: t = b -+ sqrt(b^2 - (|x - c|^2 - r^2)), b = d . (c - x)
+        cx, cy = circ_c[:, 0] - x, circ_c[:, 1] - y
+        b = cx * dx + cy * dy
+        q = cx * cx + cy * cy - circ_r * circ_r
+        disc = b * b - q
+        hit = disc >= 0
+        if hit.any():
+            root = np.sqrt(np.where(hit, disc, 0.0))
+            t = np.where(q <= 0, 0.0, b - root)
+            hit &= (q <= 0) | (t >= 0)
+            if hit.any():
+                best = min(best, float(t[hit].min()))
+    return best

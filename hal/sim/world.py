@@ -364,7 +364,25 @@ class World:
         ahead = float(rng.uniform(*spec.ahead_m))
         side = float(rng.choice([-1.0, 1.0]))
         stand = float(rng.uniform(*spec.stand_s))
-        fx, fy = self.x + c * ahead, self.y + s * ahead
+        # they step in front of where the robot will be when they get there (its velocity now
+        # over their walk in): aimed at where it is now, a walker from the side meets a moving
+        # robot on a constant bearing outside the camera's view
+        travel_m = self.v * spec.side_m / spec.speed_mps
+        lead_m = travel_m + ahead
+        # ... but on this side of the first wall or pillar ahead, clear of it: near a hall's end
+        # the lead would put them behind it, hidden and never counted
+        wall_gap_m, retry_s = 0.3, 1.0
+        g = self.geom
+        tall = g.zb < spec.height_m
+        room_m = geometry.ray_distance(self.x, self.y, self.yaw, g.p0[tall], g.edge[tall],
+                                       g.cyl_center, g.cyl_radius) - spec.radius_m - wall_gap_m
+        if room_m < travel_m + spec.ahead_m[0]:
+            # no room to stop the least ahead_m in front of the robot: try again a little later
+            # (it moves, turns or stops), rather than walk into its side
+            self._next_intruder_ns = self.t_ns + int(retry_s * 1e9)
+            return
+        lead_m = min(lead_m, room_m)
+        fx, fy = self.x + c * lead_m, self.y + s * lead_m
         lx, ly = -s * side * spec.side_m, c * side * spec.side_m
         person = Person(waypoints=((fx + lx, fy + ly), (fx, fy, stand), (fx - 1.5 * lx, fy - 1.5 * ly)),
                         speed_mps=spec.speed_mps, radius_m=spec.radius_m, height_m=spec.height_m,
@@ -372,7 +390,7 @@ class World:
         path = PersonPath(self._next_pid, person, self.t_ns, self.t0_ns)
         self._next_pid += 1
         self.people = [p for p in self.people if not (p.spec.hidden_outside and p.done(self.t_ns))] + [path]
-        self.event("person-appears", person=path.pid - PERSON_ID0, ahead_m=round(ahead, 2))
+        self.event("person-appears", person=path.pid - PERSON_ID0, ahead_m=round(ahead, 2), lead_m=round(lead_m, 2))
         self._next_intruder_ns = self.t_ns + int((path.total_s + float(rng.uniform(*spec.every_s))) * 1e9)
 
     # ------------------------------------------------------------------ the user

@@ -31,11 +31,18 @@ Per frame (current image `gray`, previous `prev_gray`, robot motion between them
 6. Regions of interest (II.E): the 3-D points of the pixels in the robot frame; pixels on the
    floor are no objects; a polar grid of the floor; cells holding a point taller than
    `tall_height_m` are tall structure and removed; beyond `max_range_m` removed.
+   The gate (eq. 10) runs only where it can flag something: the floor test on the rows
+   below the horizon, the segment test inside the region of interest.
 7. Moving pixels -> opening -> connected blobs (min area) -> a position on the floor each
-   (robot frame, with a covariance; monocular: the blob's lowest rows per column less the
-   flow's smear, against the ground plane) -> a soft person-size prior (reaches
+   (robot frame, with a covariance; monocular: the foot found in the two images near the
+   blob's lowest rows, by whether the object's motion or the floor's explains each pixel
+   better (the dense flow smooths the two into each other over several px, a 1.5 m error
+   in range at 4 m); else those rows less the flow's smear; against the ground plane)
+   -> a soft person-size prior (reaches
    min_object_height_m where it stands, not wider than max_object_width_m) -> blobs closer
-   than `merge_distance_m` merged.
+   than `merge_distance_m` merged. A blob reaching both sides of the view is dropped (no edge
+   in view: the scene moving against the egomotion, or a person too near to place), one
+   reaching a side gets the bearing sigma of its whole width (its centre may be out of view).
 8. Tracking (tracking.py): a constant-velocity Kalman filter per object in the robot frame,
    Hungarian assignment on Mahalanobis cost with a gate, confirmed after three detections.
 9. For guidance: `assess_tracks` gives each confirmed track the time to closest approach,
@@ -60,6 +67,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -69,6 +77,8 @@ import numpy as np
 
 from hal.schema import setting
 from robotapp.perception.tracking import Measurement, MultiTracker, Track, TrackerParams, egomotion_transform
+
+log = logging.getLogger(__name__)
 
 __all__ = ["MovingParams", "Egomotion", "DepthInput", "Blob", "MovingResult", "MovingObjectDetector",
            "Track", "Encounter", "EncounterParams", "assess_tracks", "CHI2_2DOF_ALPHA_0_1"]
@@ -132,6 +142,8 @@ class MovingParams:
     contact_sigma_px: float = setting(1.0, ge=0, doc="monocular contact: its pixel sigma beyond the work image's quantisation (the smear's spread), px of the full image; carried to a range sigma through the ground plane")
     near_min_range_m: float = setting(0.2, ge=0, doc="monocular: a blob cut by the bottom of the view has its seen surface between this floor range from the camera and that of the view's lowest row")
     contact_percentile: float = setting(50.0, ge=0, le=100, doc="monocular contact: percentile of the blob's per-column lowest rows")
+    contact_refine_px: float = setting(24.0, ge=0, doc="monocular contact: the foot is searched this far above and below the blob's lowest rows, px of the full image, by which of two motions explains the images better: the object's or the floor's (the dense flow smooths one into the other over several px; 0: off)")
+    contact_refine_window_px: int = setting(5, ge=1, doc="... the window the two motions' image differences are summed over, px of the work image (odd)")
     noise_sigma_grey: float | None = setting(None, doc="camera noise sigma, grey levels at scale 1; None: estimated per frame")
     min_object_height_m: float = setting(0.5, ge=0, doc="size prior (monocular): a blob must reach this high where it stands")
     max_object_width_m: float = setting(2.5, gt=0, doc="size prior (monocular): ... and be no wider (people, with their motion smear)")
@@ -142,8 +154,8 @@ class MovingParams:
     def __post_init__(self):
         if self.sgbm_num_disparities % 16:
             raise ValueError("moving.sgbm_num_disparities must be a multiple of 16")
-        if self.sgbm_block_size % 2 == 0 or self.grad_window_px % 2 == 0:
-            raise ValueError("moving.sgbm_block_size and moving.grad_window_px must be odd")
+        if self.sgbm_block_size % 2 == 0 or self.grad_window_px % 2 == 0 or self.contact_refine_window_px % 2 == 0:
+            raise ValueError("moving.sgbm_block_size, moving.grad_window_px and moving.contact_refine_window_px must be odd")
 
 
 @dataclass(frozen=True)
@@ -221,7 +233,7 @@ class MovingResult:
     mask: np.ndarray                 # bool, moving pixels (work resolution)
     blobs: list[Blob]
     tracks: list[Track]              # every live track; `confirmed` tells which to report
-    d2: np.ndarray | None = None     # Mahalanobis distance per pixel (work resolution)
+    d2: np.ndarray | None = None     # Mahalanobis distance per pixel of the roi (work resolution; 0 elsewhere)
     roi: np.ndarray | None = None    # bool, region of interest
     scale: float = 1.0
 
@@ -236,6 +248,12 @@ def _rot_robot_from_camera(pitch_down_rad: float) -> np.ndarray:
     s, c = math.sin(pitch_down_rad), math.cos(pitch_down_rad)
     # columns: camera x (right), y (down), z (optical axis), in robot axes (x fwd, y left, z up)
     return np.array([[0.0, -s, c], [-1.0, 0.0, 0.0], [0.0, -c, -s]])
+
+
+def _rays(R: np.ndarray, xn: np.ndarray, yn: np.ndarray) -> list[np.ndarray]:
+    """R (xn, yn, 1) per pixel, float32."""
+    R = R.astype(np.float32)
+    return [R[i, 0] * xn + R[i, 1] * yn + R[i, 2] for i in range(3)]
 
 
 def _rz(a: float) -> np.ndarray:
@@ -352,10 +370,12 @@ class CameraGeometry:
         az = np.maximum(a[2], 1e-6)   # a point behind the previous camera: far off, flagged by d^2
         return self.project(a[0], a[1], az)
 
-    def rotated_rays(self, R: np.ndarray) -> list[np.ndarray]:
-        """R x for every pixel's ray x = (xn, yn, 1), float32 planes (the rho-free part of eq. 1)."""
-        R = R.astype(np.float32)
-        return [R[i, 0] * self.xn32 + R[i, 1] * self.yn32 + R[i, 2] for i in range(3)]
+    def rotated_rays(self, R: np.ndarray, sel=None) -> list[np.ndarray]:
+        """R x for every pixel's ray x = (xn, yn, 1), float32 planes (the rho-free part of eq. 1);
+        sel (any numpy index of the image): for those pixels only."""
+        if sel is None:
+            return _rays(R, self.xn32, self.yn32)
+        return _rays(R, self.xn32[sel], self.yn32[sel])
 
     def project_fast(self, a0, a1, a2):
         """Homogeneous camera points (float32 planes) -> pixel (u, v) and 1/z, pinhole or with
@@ -414,6 +434,10 @@ class MovingObjectDetector:
         b = int(round(self.p.border_px * self.p.scale))
         self._border[b:g.height - b, b:g.width - b] = True
         self._row = np.arange(g.height)[:, None].repeat(g.width, 1)
+        # rows above this see no floor anywhere (rho_floor 0): no floor test there. The d^2
+        # contact methods read the floor test over a blob's rows, above the horizon too.
+        floor_rows = np.flatnonzero((g.rho_floor > 0).any(axis=1))
+        self._floor_row0 = (int(floor_rows[0]) if floor_rows.size else g.height) if self.p.contact_method == "bottom" else 0
         self._noise_sigma: float | None = None
         self._noise_age = 0
         # white noise of unit variance through the blur and the Sobel of gradient_covariance
@@ -422,6 +446,8 @@ class MovingObjectDetector:
         kx = cv2.Sobel(cv2.GaussianBlur(imp, (3, 3), 0.8), cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
         self._grad_noise_gain = float((kx * kx).sum())
         self._boxes: dict[int, tuple[int, int, int, int]] = {}
+        self._pair = None       # the images and flow of the current run, for _refined_contact
+        self._view_wide = 0     # blobs dropped for spanning the view (logged now and then)
         self._history: collections.deque = collections.deque(maxlen=self.p.frame_stride + 1)
 
     # -------------------------------------------------------------- sources
@@ -492,14 +518,11 @@ class MovingObjectDetector:
         w = 1.0 / (np.float32(p.grad_sigma1) * (ixx + iyy) + np.float32(p.grad_sigma2))
         # the camera noise makes gradients of its own: a flat wall would look textured and its
         # (interpolated) flow trusted. Take the noise's expected share out of the tensor.
-        if p.noise_sigma_grey is not None:
-            sn = p.noise_sigma_grey * p.scale
-        else:
+        if p.noise_sigma_grey is None and (self._noise_sigma is None or self._noise_age >= 8):
             # the noise changes slowly: estimate it on every 8th run (a median over the image)
-            if self._noise_sigma is None or self._noise_age >= 8:
-                self._noise_sigma, self._noise_age = self.noise_sigma(gray), 0
-            self._noise_age += 1
-            sn = self._noise_sigma
+            self._noise_sigma, self._noise_age = self.noise_sigma(gray), 0
+        self._noise_age += 1
+        sn = self._noise_grey()
         n2 = np.float32(sn * sn * self._grad_noise_gain)
         k = (p.grad_window_px, p.grad_window_px)
         rp = np.float32(1.0 / p.prior_sigma_px ** 2)
@@ -511,6 +534,12 @@ class MovingObjectDetector:
         a, b, c, _ = _sym2_inv(sxx, sxy, syy)
         f2 = np.float32(p.flow_sigma_floor_px ** 2)
         return a + f2, b, c + f2
+
+    def _noise_grey(self) -> float:
+        """The camera noise sigma of the work image, grey levels (given, or estimated)."""
+        if self.p.noise_sigma_grey is not None:
+            return self.p.noise_sigma_grey * self.p.scale
+        return self._noise_sigma if self._noise_sigma is not None else 1.0
 
     # -------------------------------------------------------------- the frame
     def update(self, prev_gray: np.ndarray | None, gray: np.ndarray, egomotion, depth: DepthInput | None = None,
@@ -561,7 +590,7 @@ class MovingObjectDetector:
         # quantisation (eq. 2 sigma_x, sigma_y) and the flow method's error growing with the flow
         q2 = np.float32(p.quantisation_sigma_px ** 2) + np.float32(p.flow_sigma_rel ** 2) * (fu * fu + fv * fv)
         ca, cc = ca + q2, cc + q2
-        dA, dT = self._ego_generators(motion, R, t)  # eq. 2: d(R x)/d e_k, dt/d e_k, times sigma_k
+        gens = self._ego_generators(motion, R, t)   # eq. 2: (dR_k, dt_k) per egomotion error, times sigma_k
 
         # Gaussian depth (stereo or given), NaN where unknown
         known = None
@@ -591,8 +620,10 @@ class MovingObjectDetector:
 
         # ground plane and the ground-contact bound (pixels of no known depth)
         rho_f = g.rho_floor32
-        fl = self._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho_f, rho_f, np.float32(p.floor_sigma_rel) * rho_f)
-        d2_floor = fl[0]
+        rows_f = np.s_[self._floor_row0:]
+        d2_floor = np.zeros((g.height, g.width), np.float32)     # 0 where not computed: no floor there
+        d2_floor[rows_f] = self._gate(rows_f, mu, mv, ca, cb, cc, A, t32, gens, rho_f, rho_f,
+                                      np.float32(p.floor_sigma_rel) * rho_f)
         off_floor = (d2_floor > p.contact_gate_chi2) | (rho_f <= 0)
         run = p.contact_run_px
         if run > 1:
@@ -611,7 +642,7 @@ class MovingObjectDetector:
         # slower the robot moves): the true contact may lie that much lower, so the bound
         # takes the test's resolution in inverse depth on top of the contact's floor depth
         rho_c = rho_f[bound_row, cols]
-        rho_res = self._rho_resolution(bound_row, ca, cb, cc, A, t32, dA, dT, rho_c,
+        rho_res = self._rho_resolution(bound_row, ca, cb, cc, A, t32, gens, rho_c,
                                        np.float32(p.floor_sigma_rel) * rho_c)
         rho_near = rho_f[g.height - 1, cols]        # the nearest floor in view
         rho_bound = (np.minimum(rho_c + rho_res, np.maximum(rho_near, rho_c))
@@ -627,7 +658,9 @@ class MovingObjectDetector:
             rho_hi = np.where(known, rho_g, rho_hi)
             srho = np.where(known, srho_g, srho)
 
-        d2, (u0, v0), (u1, v1) = self._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho_lo, rho_hi, srho)
+        # the ends of each pixel's static prediction (eq. 1 at rho_lo and rho_hi)
+        ends = (self._ends(A, t32, rho_lo), self._ends(A, t32, rho_hi))
+        (u0, v0), (u1, v1) = ends[0][:2], ends[1][:2]
 
         # regions of interest (II.E), on the nearest depth each pixel can have
         zc = 1.0 / np.maximum(rho_hi, np.float32(1e-6))
@@ -641,6 +674,9 @@ class MovingObjectDetector:
         inside = self._inside(u0, v0) & self._inside(u1, v1)
         roi &= inside
         roi &= ~self._tall_cells(X, Y, Z, roi)
+        # the gate only where a moving object may be flagged (most of the image is floor or tall)
+        d2 = np.zeros((g.height, g.width), np.float32)
+        d2[roi] = self._gate(roi, mu, mv, ca, cb, cc, A, t32, gens, rho_lo, rho_hi, srho, ends)
         mask = roi & (d2 > np.float32(p.gate_chi2))
         mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
@@ -659,7 +695,8 @@ class MovingObjectDetector:
             zb = 1.0 / np.maximum(rho_hi[np.clip(vb, 0, g.height - 1), np.arange(g.width)], np.float32(1e-6))
             above = view & (np.float32(g.mount_m[2]) + g.ray_r32[2] * zb[None, :] > np.float32(p.floor_height_m))
             view_bottom = np.where(above, self._row, -1).max(axis=0)
-            blobs = self._blobs(mask, d2, kn, rg, rho_contact, d2_floor, contact_row, view_bottom)
+            self._pair = (gray, base, A, t32, mu, mv)      # for the contact refinement of _blobs
+            blobs = self._blobs(mask, d2, kn, rg, rho_contact, d2_floor, contact_row, view_bottom, view)
         meas = [Measurement(b.position_m, b.position_cov_m2, i) for i, b in enumerate(blobs)]
         tracks = self.tracker.update(meas)
         for tr in tracks:
@@ -670,6 +707,10 @@ class MovingObjectDetector:
         tracks = [dataclasses.replace(tr, bbox_px=self._boxes.get(tr.id)) for tr in tracks]
         return MovingResult(mask=mask, blobs=blobs, tracks=tracks, d2=d2, roi=roi, scale=p.scale)
 
+    def _ends(self, A, t, rho):
+        """Eq. 1 at inverse depth rho for every pixel: project_fast of R x + rho t."""
+        return self.geom.project_fast(A[0] + rho * t[0], A[1] + rho * t[1], A[2] + rho * t[2])
+
     def _inside(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         g = self.geom
         b = max(1.0, self.p.border_px * self.p.scale)
@@ -679,8 +720,8 @@ class MovingObjectDetector:
     def _ego_generators(self, motion: PlanarMotion, R: np.ndarray, t: np.ndarray):
         """Eq. 2's egomotion part, analytic: for each error e_k (travelled distance, yaw, and a
         pitch/roll jitter of the camera) the derivative of eq. 1's homogeneous point
-        a = R x + rho t, da/de_k = dR_k x + rho dt_k, times sigma_k. Returns the per-pixel
-        planes dR_k x (float32) and the vectors dt_k."""
+        a = R x + rho t, da/de_k = dR_k x + rho dt_k, times sigma_k. Returns (dR_k, dt_k) per
+        error, float32 (dR_k None: the error moves no ray), for rotated_rays on the pixels used."""
         g, p = self.geom, self.p
         att = p.attitude_sigma_rad * math.sqrt(max(1, round(motion.dt_s * self.info.fps)))
         S = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])   # d Rz / d angle at 0
@@ -696,13 +737,9 @@ class MovingObjectDetector:
         if att > 0:
             gens.append(((Gx @ R) * att, (Gx @ t) * att))
             gens.append(((S @ R) * att, (S @ t) * att))
-        dA, dT = [], []
-        for dR, dt in gens:
-            dA.append(None if dR is None else g.rotated_rays(dR))
-            dT.append(dt.astype(np.float32))
-        return dA, dT
+        return [(None if dR is None else dR.astype(np.float32), dt.astype(np.float32)) for dR, dt in gens]
 
-    def _rho_resolution(self, rows, ca, cb, cc, A, t, dA, dT, rho, srho):
+    def _rho_resolution(self, rows, ca, cb, cc, A, t, gens, rho, srho):
         """Per column i, at pixel (rows[i], i) and inverse depth rho[i]: the change of inverse
         depth the static prediction must undergo before the floor test (d^2 > contact_gate_chi2)
         can see it, sqrt(lambda / J^T C^-1 J), with J = d(u', v')/d rho (eq. 1) and C = Sigma_p
@@ -719,8 +756,9 @@ class MovingObjectDetector:
         a = ca[rows, cols] + (ju * srho) ** 2
         b = cb[rows, cols] + ju * jv * srho * srho
         c = cc[rows, cols] + (jv * srho) ** 2
-        for dAk, dtk in zip(dA, dT):
-            d0, d1, d2_ = (rho * dtk[k] + (0 if dAk is None else dAk[k][rows, cols]) for k in range(3))
+        for dR, dtk in gens:
+            dAk = None if dR is None else g.rotated_rays(dR, (rows, cols))
+            d0, d1, d2_ = (rho * dtk[k] + (0 if dAk is None else dAk[k]) for k in range(3))
             du = su * (d0 - xp * d2_)
             dv = sv_ * (d1 - yp * d2_)
             a, b, c = a + du * du, b + du * dv, c + dv * dv
@@ -728,24 +766,35 @@ class MovingObjectDetector:
         jcj = ia * ju * ju + np.float32(2) * ib * ju * jv + ic * jv * jv
         return np.sqrt(np.float32(self.p.contact_gate_chi2) / np.maximum(jcj, np.float32(1e-12))).astype(np.float32)
 
-    def _gate(self, mu, mv, ca, cb, cc, A, t, dA, dT, rho_lo, rho_hi, srho):
+    def _gate(self, sel, mu, mv, ca, cb, cc, A, t, gens, rho_lo, rho_hi, srho, ends=None):
         """Eq. 10 against the nearest static prediction: the segment x(rho), rho in [lo, hi]
-        (a point where lo = hi), in the metric of C = Sigma_p + Sigma_v at the segment's middle
-        (eq. 2: egomotion and depth terms, analytic). Returns d^2 and the two end points.
+        (a point where lo is hi), in the metric of C = Sigma_p + Sigma_v at the segment's middle
+        (eq. 2: egomotion and depth terms, analytic), at the pixels `sel` (a numpy index of the
+        image: a row slice, a boolean mask); returns their d^2. ends: the segment's end points
+        as _ends gives them for the whole image (rho_lo's, rho_hi's), else computed here.
         The per-pixel arithmetic runs in place in a few float32 buffers (it is this detector's
         hottest loop); each value is the same sequence of float32 operations as written out
-        in the comments."""
+        in the comments, whatever the selection."""
         g = self.geom
         fx, fy = np.float32(g.fx), np.float32(g.fy)
         mul, add, sub = np.multiply, np.add, np.subtract
-        u0, v0, iz0, x0, y0 = g.project_fast(A[0] + rho_lo * t[0], A[1] + rho_lo * t[1], A[2] + rho_lo * t[2])
         point = rho_hi is rho_lo
+        A = [a[sel] for a in A]
+        rho_lo, srho = rho_lo[sel], srho[sel]
+        rho_hi = rho_lo if point else rho_hi[sel]
+        if ends is None:
+            u0, v0, iz0, x0, y0 = g.project_fast(A[0] + rho_lo * t[0], A[1] + rho_lo * t[1], A[2] + rho_lo * t[2])
+        else:
+            u0, v0, iz0, x0, y0 = (e[sel] if point or i < 2 else None for i, e in enumerate(ends[0]))
         if point:
             # the middle of the segment is its one point: its projection is the end point's
             u1, v1 = u0, v0
             rho_m, iz, xp, yp = rho_lo, iz0, x0, y0
         else:
-            u1, v1, _, _, _ = g.project_fast(A[0] + rho_hi * t[0], A[1] + rho_hi * t[1], A[2] + rho_hi * t[2])
+            if ends is None:
+                u1, v1, _, _, _ = g.project_fast(A[0] + rho_hi * t[0], A[1] + rho_hi * t[1], A[2] + rho_hi * t[2])
+            else:
+                u1, v1 = ends[1][0][sel], ends[1][1][sel]
             rho_m = np.float32(0.5) * (rho_lo + rho_hi)
             a2 = A[2] + rho_m * t[2]
             iz = 1.0 / np.maximum(a2, np.float32(1e-6))
@@ -758,14 +807,16 @@ class MovingObjectDetector:
         dv = sv_ * (t[1] - yp * t[2])
         mul(dv, srho, out=dv)
         tmp = du * du
-        a = ca + tmp                                   # a = ca + du du
+        a = ca[sel] + tmp                              # a = ca + du du
         mul(du, dv, out=tmp)
-        b = cb + tmp                                   # b = cb + du dv
+        b = cb[sel] + tmp                              # b = cb + du dv
         mul(dv, dv, out=tmp)
-        c = cc + tmp                                   # c = cc + dv dv
+        c = cc[sel] + tmp                              # c = cc + dv dv
         d0, d1, d2_ = np.empty_like(a), np.empty_like(a), np.empty_like(a)
-        for dAk, dtk in zip(dA, dT):
-            # d_i = dAk_i + rho_m dtk_i (dAk absent: rho_m dtk_i); du = su (d0 - xp d2), dv = sv (d1 - yp d2)
+        xn, yn = g.xn32[sel], g.yn32[sel]
+        for dR, dtk in gens:
+            # d_i = dAk_i + rho_m dtk_i (dAk = dR x, absent: rho_m dtk_i); du = su (d0 - xp d2), dv = sv (d1 - yp d2)
+            dAk = None if dR is None else _rays(dR, xn, yn)
             for k, dk in enumerate((d0, d1, d2_)):
                 mul(rho_m, dtk[k], out=dk)
                 if dAk is not None:
@@ -780,7 +831,7 @@ class MovingObjectDetector:
             add(b, mul(du, dv, out=tmp), out=b)
             add(c, mul(dv, dv, out=tmp), out=c)
         ia, ib, ic, _ = _sym2_inv(a, b, c)
-        ru, rv = mu - u0, mv - v0
+        ru, rv = mu[sel] - u0, mv[sel] - v0
         if not point:
             su_, sv2 = u1 - u0, v1 - v0
             num = ia * ru * su_ + ib * (ru * sv2 + rv * su_) + ic * rv * sv2
@@ -788,7 +839,7 @@ class MovingObjectDetector:
             s = np.clip(num / np.maximum(den, np.float32(1e-12)), 0.0, 1.0)
             ru, rv = ru - s * su_, rv - s * sv2
         d2 = ia * ru * ru + np.float32(2) * ib * ru * rv + ic * rv * rv
-        return d2, (u0, v0), (u1, v1)
+        return d2
 
     # -------------------------------------------------------------- II.E and blobs
     def _tall_cells(self, X, Y, Z, valid):
@@ -815,7 +866,8 @@ class MovingObjectDetector:
         out.ravel()[idx] = tall[cell]
         return out
 
-    def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None, contact_row=None, view_bottom=None) -> list[Blob]:
+    def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None, contact_row=None, view_bottom=None,
+               view=None) -> list[Blob]:
         p, g = self.p, self.geom
         n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
         min_area = max(1, int(round(p.min_blob_area_px * p.scale * p.scale)))
@@ -870,8 +922,10 @@ class MovingObjectDetector:
                     pos, s_geo, far_pos = near
                 else:
                     # the dense flow smears the object's motion onto the floor below it: take the
-                    # smear off (contact_smear_px, at scale 1)
-                    vi = float(np.percentile(bottom[seen], p.contact_percentile)) - p.contact_smear_px * p.scale
+                    # smear off (contact_smear_px, at scale 1), unless the images themselves place the foot
+                    vi = self._refined_contact(xs, ys, bottom, seen)
+                    if vi is None:
+                        vi = float(np.percentile(bottom[seen], p.contact_percentile)) - p.contact_smear_px * p.scale
                     vi = max(vi, float(y0_blob))
                     pos = g.floor_point_sub(uc, vi)
                     if pos is None:
@@ -916,10 +970,25 @@ class MovingObjectDetector:
             x, y = x + ex * p.object_depth_offset_m, y + ey * p.object_depth_offset_m
             r += p.object_depth_offset_m
             width_px = int(stats[k, cv2.CC_STAT_WIDTH])
+            sides = self._sides_cut(stats[k], view)
+            if sides == 2:
+                # no edge of it in view: not placeable, and what the whole scene drifting against
+                # the egomotion (a calibration or egomotion fault) looks like; a person fills the
+                # view only nearer than ~0.5 m, where guidance has long stopped for it
+                if self._view_wide % 150 == 0:
+                    log.warning("moving: a mover spans the whole view (the scene moving against the "
+                                "egomotion: camera calibration or odometry?); not taken for an object (%d times)",
+                                self._view_wide + 1)
+                self._view_wide += 1
+                continue
             # the model's share, and the contact's pixel uncertainty through the floor's geometry
             # (a row at 6 m spans ~0.7 m of floor at the work scale, at 2 m ~0.07 m)
             s_r = math.hypot(p.range_sigma_rel * r + p.range_sigma_m, s_geo)
-            s_b = max(width_px / (math.sqrt(12.0) * g.fx), 0.01) * r
+            # the bearing of the blob's median column: the person's centre up to the flow's smear
+            # on either side, whose imbalance (uniform over flow_blur_px) moves it; not the whole
+            # width (a person 1.5 m away is 60 px wide, its centre known to a few px); cut by a
+            # side of the view, its centre is anywhere over the part seen
+            s_b = max((width_px if sides else p.flow_blur_px) / (math.sqrt(12.0) * g.fx), 0.01) * r
             J = np.array([[ex, -ey], [ey, ex]])
             cov = J @ np.diag([s_r * s_r, s_b * s_b]) @ J.T
             x0, y0 = int(stats[k, cv2.CC_STAT_LEFT]), int(stats[k, cv2.CC_STAT_TOP])
@@ -963,6 +1032,58 @@ class MovingObjectDetector:
                               position_cov_m2=cov, mean_d2=float(md2)))
         return blobs
 
+    def _refined_contact(self, xs, ys, bottom, seen) -> float | None:
+        """The foot of a blob from the two images rather than the dense flow: per column, near
+        the blob's lowest row, each pixel is explained either by the object's motion (the
+        blob's median displacement over its lowest rows) or by the floor's (eq. 1 on the ground
+        plane); the foot is the row that best splits the column into object above and floor
+        below (the maximum of the cumulative evidence, windowed image differences). The median
+        over the columns, at the lower edge of that row (sub-pixel v). None: no evidence (too
+        little texture, an object moving as the floor would, or off)."""
+        p, g = self.p, self.geom
+        reach = int(round(p.contact_refine_px * p.scale))
+        if reach <= 0 or self._pair is None:
+            return None
+        gray, base, A, t, mu, mv = self._pair
+        x_min = int(xs.min())
+        cols = x_min + np.flatnonzero(seen)
+        b = bottom[seen]
+        # the object's displacement (current -> base image) from its pixels just above its foot
+        low = ys >= (bottom[xs - x_min] - reach)
+        du = float(np.median(mu[ys[low], xs[low]] - xs[low]))
+        dv = float(np.median(mv[ys[low], xs[low]] - ys[low]))
+        half = p.contact_refine_window_px // 2
+        y0 = max(int(b.min()) - reach - half, self._floor_row0)
+        y1 = min(int(b.max()) + reach + half, g.height - 1)
+        c0, c1 = max(int(cols.min()) - half, 0), min(int(cols.max()) + half, g.width - 1)
+        if y1 - y0 < 2 * half + 2:
+            return None
+        win = np.s_[y0:y1 + 1, c0:c1 + 1]
+        u, v = g.u32[win], g.v32[win]
+        fu, fv, _, _, _ = g.project_fast(*(A[k][win] + g.rho_floor32[win] * t[k] for k in range(3)))
+        obj = cv2.remap(base, u + np.float32(du), v + np.float32(dv), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        flo = cv2.remap(base, fu, fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        cur = gray[win].astype(np.float32)
+        k = (p.contact_refine_window_px, p.contact_refine_window_px)
+        # evidence for the object: how much better its motion explains each pixel than the floor's
+        ev = cv2.blur(np.abs(cur - flo.astype(np.float32)), k) - cv2.blur(np.abs(cur - obj.astype(np.float32)), k)
+        noise = self._noise_grey()
+        rows = np.arange(y0, y1 + 1)
+        ci = cols - c0
+        lo = np.maximum(b - reach, y0 + half)
+        hi = np.minimum(b + reach, y1 - half)
+        band = (rows[:, None] >= lo[None, :]) & (rows[:, None] <= hi[None, :])
+        e = np.where(band, ev[:, ci], 0.0)
+        cum = np.cumsum(e, axis=0)
+        best = np.argmax(np.where(band, cum, -np.inf), axis=0)
+        # a column speaks when its split is clear: the object's motion better above by more
+        # than the noise would make it, over the rows it claims
+        gain = cum[best, np.arange(len(ci))]            # e is 0 above the band
+        speaks = gain > 2.0 * noise * np.sqrt(np.maximum(best + y0 - lo + 1, 1))
+        if np.count_nonzero(speaks) < max(2, len(ci) // 4):
+            return None
+        return float(np.median(rows[best[speaks]])) + 0.5
+
     def _contact_range_sigma(self, u: float, v: float, pos) -> float:
         """Range sigma of a floor contact at row v from its pixel uncertainty (the work image's
         quantisation and contact_sigma_px), through the ground plane: |dr/dv| sigma_v."""
@@ -992,6 +1113,18 @@ class MovingObjectDetector:
         r_near = min(p.near_min_range_m, r_far)
         k = 0.5 * (r_near + r_far) / max(r_far, 1e-6)
         return (float(m[0] + k * dx), float(m[1] + k * dy)), (r_far - r_near) / math.sqrt(12.0), far
+
+    @staticmethod
+    def _sides_cut(st, view) -> int:
+        """How many of the view's sides (left, right; in the blob's rows) a blob's box reaches."""
+        if view is None:
+            return 0
+        x0, y0 = int(st[cv2.CC_STAT_LEFT]), int(st[cv2.CC_STAT_TOP])
+        x1, y1 = x0 + int(st[cv2.CC_STAT_WIDTH]) - 1, y0 + int(st[cv2.CC_STAT_HEIGHT]) - 1
+        cols = np.flatnonzero(view[y0:y1 + 1].any(axis=0))
+        if cols.size == 0:
+            return 0
+        return int(x0 <= cols[0] + 1) + int(x1 >= cols[-1] - 1)
 
     def _person_sized(self, st, uc: float, pos) -> bool:
         """A soft size prior for a blob placed on the floor at pos (monocular): what stands there

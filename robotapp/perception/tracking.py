@@ -6,6 +6,17 @@ frame (x forward, y left, m) and its velocity over the ground expressed in those
 Between frames the robot moves (egomotion), so the prediction carries the state into the new
 robot frame: p' = Rz(-dtheta) (p + v dt - t_robot), v' = Rz(-dtheta) v. The egomotion's own
 uncertainty enters the process noise.
+
+Confirmation (II.D's three frames, and independent motion): a track must also move over the
+ground, by either of two tests. The filter's velocity against zero (min_speed_mps,
+speed_gate_chi2) is quick for a brisk walker, but with a process noise that must follow a
+person who stops or turns within a step its sigma stays ~0.25 m/s: a person strolling at
+0.6 m/s never passes it. So the track also keeps its recent detections, carried into the
+current robot frame like the state (a static point's motion), and tests its displacement
+since the oldest of them (history_s back) against a static object's spread (the two
+positions' covariances and static_wander_m) after taking history_min_speed_mps off it: it
+must move faster than that, significantly. A slow walker passes it within about a second; a
+static thing flagged at its edges, or whose detections creep as the robot nears it, does not.
 """
 from __future__ import annotations
 
@@ -25,10 +36,14 @@ class TrackerParams:
     gate_chi2: float = setting(13.8, gt=0, doc="association gate on the innovation d^2 (2 dof; 13.8 is alpha = 0.001)")
     confirm_hits: int = setting(3, ge=1, doc="detections before a track is confirmed (seed 004: three frames)")
     min_speed_mps: float = setting(0.3, ge=0, doc="a track is confirmed only once it moves over the ground this fast")
-    speed_gate_chi2: float = setting(4.6, ge=0, doc="... and its velocity differs from zero by this d^2 (2 dof)")
+    speed_gate_chi2: float = setting(4.6, ge=0, doc="... and its velocity differs from zero by this d^2 (2 dof); or it passes the history test")
     tentative_max_misses: int = setting(1, ge=0, doc="misses that drop a track not yet confirmed")
     max_misses: int = setting(12, ge=0, doc="consecutive misses that drop a confirmed track")
     max_position_sigma_m: float = setting(1.5, gt=0, doc="drop a coasting track whose position is this uncertain")
+    history_s: float = setting(1.5, gt=0, doc="the history test looks back this far over the track's detections")
+    history_min_speed_mps: float = setting(0.2, ge=0, doc="... and confirms a track that moved from there significantly faster than this on average")
+    history_gate_chi2: float = setting(4.6, ge=0, doc="... significantly: the displacement beyond that speed's has this d^2 (2 dof, alpha = 0.1)")
+    static_wander_m: float = setting(0.1, ge=0, doc="... against a static thing's detections wandering this much (sigma per axis, m: its flagged edges and contact change as the robot nears it)")
 
 
 @dataclass(frozen=True)
@@ -45,7 +60,7 @@ class Track:
 
     id            stable integer per object, never reused within a tracker
     confirmed     True once it has `confirm_hits` detections (seed 004's three-frame rule) and
-                  its ground velocity is significant (min_speed_mps, speed_gate_chi2); stays True
+                  it moves over the ground (either test of the module's doc); stays True
                   while the track lives; only confirmed tracks are reported as moving objects
     position_m    (x, y) of the object's centre on the floor, m
     velocity_mps  (vx, vy) of the object over the ground, expressed in robot axes, m/s
@@ -91,6 +106,9 @@ class _Filter:
     age: int = 1
     confirmed: bool = False
     blob_index: int = -1
+    age_s: float = 0.0
+    # recent detections [age_s when made, position, covariance], carried into the current frame
+    history: list = field(default_factory=list)
 
 
 def egomotion_transform(v_mps: float, omega_rps: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -120,18 +138,19 @@ class MultiTracker:
         q = self.params.accel_sigma_mps2 ** 2
         G = np.array([[dt_s ** 2 / 2, 0], [0, dt_s ** 2 / 2], [dt_s, 0], [0, dt_s]])
         Q = G @ G.T * q
+        ego_var = np.diag([v_sigma_mps ** 2, omega_sigma_rps ** 2])
         for tr in self._tracks:
             p_rel = tr.x[:2] + tr.x[2:] * dt_s - t
-            # egomotion uncertainty moves every relative position: translation along x,
-            # rotation about z acts on the lever arm
-            J = np.zeros((2, 2))
-            J[:, 0] = -Rt @ np.array([dt_s, 0.0])
-            J[:, 1] = Rt @ np.array([p_rel[1], -p_rel[0]]) * dt_s
             Qe = np.zeros((4, 4))
-            Qe[:2, :2] = J @ np.diag([v_sigma_mps ** 2, omega_sigma_rps ** 2]) @ J.T
+            Qe[:2, :2] = _ego_cov(Rt, p_rel, dt_s, ego_var)
             tr.x = np.concatenate([Rt @ p_rel, Rt @ tr.x[2:]])
             tr.P = F @ tr.P @ F.T + Rt4(Rt) @ Q @ Rt4(Rt).T + Qe
             tr.age += 1
+            tr.age_s += dt_s
+            for h in tr.history:          # a static point: moved by the robot's motion only
+                rel = h[1] - t
+                h[1] = Rt @ rel
+                h[2] = Rt @ h[2] @ Rt.T + _ego_cov(Rt, rel, dt_s, ego_var)
 
     def update(self, measurements: list[Measurement]) -> list[Track]:
         """Assign measurements to tracks (Hungarian on Mahalanobis cost), update, spawn, prune."""
@@ -166,6 +185,7 @@ class MultiTracker:
                 tr.hits += 1
                 tr.misses = 0
                 tr.blob_index = m.blob_index
+                self._remember(tr, m)
                 # temporal consistency (II.D) and independent motion: what the flow flagged must
                 # also move over the ground; a static thing flagged at its occlusion edges does not
                 if not tr.confirmed and tr.hits >= p.confirm_hits and self._moves(tr):
@@ -180,8 +200,10 @@ class MultiTracker:
             P = np.zeros((4, 4))
             P[:2, :2] = m.cov_m2
             P[2, 2] = P[3, 3] = p.initial_speed_sigma_mps ** 2
-            self._tracks.append(_Filter(self._next_id, np.array([*m.position_m, 0.0, 0.0]), P,
-                                        confirmed=False, blob_index=m.blob_index))
+            tr = _Filter(self._next_id, np.array([*m.position_m, 0.0, 0.0]), P,
+                         confirmed=False, blob_index=m.blob_index)
+            self._remember(tr, m)
+            self._tracks.append(tr)
             self._next_id += 1
         keep = []
         for tr in self._tracks:
@@ -192,11 +214,34 @@ class MultiTracker:
         self._tracks = keep
         return self.tracks()
 
+    def _remember(self, tr: _Filter, m: Measurement) -> None:
+        tr.history.append([tr.age_s, np.asarray(m.position_m, float), np.asarray(m.cov_m2, float)])
+        # keep the newest detection at least history_s old (the reference) and those after it
+        while len(tr.history) > 1 and tr.age_s - tr.history[1][0] >= self.params.history_s:
+            tr.history.pop(0)
+
     def _moves(self, tr: _Filter) -> bool:
+        p = self.params
         v = tr.x[2:]
-        if math.hypot(*v) < self.params.min_speed_mps:
+        if math.hypot(*v) >= p.min_speed_mps and float(v @ np.linalg.solve(tr.P[2:, 2:], v)) >= p.speed_gate_chi2:
+            return True
+        return self._displaced(tr)
+
+    def _displaced(self, tr: _Filter) -> bool:
+        """The history test: the track's position now against its oldest remembered detection
+        (a static point carried through the robot's motion), beyond a walker's least speed."""
+        p = self.params
+        age_s, ref, ref_cov = tr.history[0]
+        dt = tr.age_s - age_s
+        if dt <= 0:
             return False
-        return float(v @ np.linalg.solve(tr.P[2:, 2:], v)) >= self.params.speed_gate_chi2
+        d = tr.x[:2] - ref
+        n = math.hypot(*d)
+        if n <= p.history_min_speed_mps * dt:
+            return False
+        d = d * (1.0 - p.history_min_speed_mps * dt / n)      # the displacement beyond the least speed's
+        C = tr.P[:2, :2] + ref_cov + np.eye(2) * (2.0 * p.static_wander_m ** 2)
+        return float(d @ np.linalg.solve(C, d)) >= p.history_gate_chi2
 
     def tracks(self) -> list[Track]:
         return [Track(id=tr.id, confirmed=tr.confirmed, position_m=(float(tr.x[0]), float(tr.x[1])),
@@ -207,6 +252,16 @@ class MultiTracker:
 
     def reset(self) -> None:
         self._tracks = []
+
+
+def _ego_cov(Rt: np.ndarray, p_rel: np.ndarray, dt_s: float, ego_var: np.ndarray) -> np.ndarray:
+    """Covariance the egomotion's uncertainty (ego_var: speed, yaw rate variances) adds to a
+    relative position p_rel carried into the new frame: translation along x, and the rotation
+    about z acting on the lever arm."""
+    J = np.zeros((2, 2))
+    J[:, 0] = -Rt @ np.array([dt_s, 0.0])
+    J[:, 1] = Rt @ np.array([p_rel[1], -p_rel[0]]) * dt_s
+    return J @ ego_var @ J.T
 
 
 def Rt4(Rt: np.ndarray) -> np.ndarray:

@@ -396,7 +396,8 @@ def test_a_person_who_walks_out_of_the_view_is_predicted_for_guidance():
 def test_the_point_gate_equals_the_segment_gate_of_zero_length():
     """_gate takes a shortcut when the depth is one value (lo is hi): the segment's middle is
     its end, whose projection it reuses. A segment of zero length (a copy of the same depth)
-    goes the general way and must give the same d^2 to the bit."""
+    goes the general way and must give the same d^2 to the bit; and the gate of a selection
+    of pixels is the whole image's gate there."""
     world = World(cylinders=[Cylinder(3.0, 0.2, 0.3, vy_mps=-1.2)])
     det = MovingObjectDetector(CAM.info(), CAM.settings(), MovingParams(scale=1.0))
     rng = np.random.default_rng(3)
@@ -409,12 +410,19 @@ def test_the_point_gate_equals_the_segment_gate_of_zero_length():
     A = g.rotated_rays(R)
     _, mu, mv = det.derotated_flow(img, prev, A)
     ca, cb, cc = det.gradient_covariance(img)
-    dA, dT = det._ego_generators(motion, R, t)
+    gens = det._ego_generators(motion, R, t)
     rho = g.rho_floor32
     srho = np.float32(0.03) * rho
     t32 = t.astype(np.float32)
-    d2_point, e0, e1 = det._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho, rho, srho)
-    d2_seg, f0, f1 = det._gate(mu, mv, ca, cb, cc, A, t32, dA, dT, rho, rho.copy(), srho)
+    every = np.s_[:, :]
+    d2_point = det._gate(every, mu, mv, ca, cb, cc, A, t32, gens, rho, rho, srho)
+    d2_seg = det._gate(every, mu, mv, ca, cb, cc, A, t32, gens, rho, rho.copy(), srho)
     assert np.array_equal(d2_point, d2_seg)
-    assert np.array_equal(e0[0], f1[0]) and np.array_equal(e1[1], f0[1])
     assert np.isfinite(d2_point).all() and (d2_point >= 0).all()
+    # on a selection of pixels (a row band, a scattered mask) the same values to the bit,
+    # with the end points given or computed
+    band = np.s_[g.height // 3:]
+    assert np.array_equal(det._gate(band, mu, mv, ca, cb, cc, A, t32, gens, rho, rho, srho), d2_point[band])
+    pick = np.random.default_rng(4).random(rho.shape) < 0.3
+    ends = (det._ends(A, t32, rho), det._ends(A, t32, rho))
+    assert np.array_equal(det._gate(pick, mu, mv, ca, cb, cc, A, t32, gens, rho, rho.copy(), srho, ends), d2_seg[pick])

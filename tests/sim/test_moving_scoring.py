@@ -1,6 +1,8 @@
 """The moving-object scoring of robotapp sim (issue 6, seed 004's counting) on known cases."""
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from robotapp.perception.tracking import Track
@@ -110,3 +112,80 @@ def test_people_truth_in_the_robot_frame_with_the_counting_condition():
     assert not {p.pid: p for p in people_truth(_World(), _Truth(1.0, (0.0, 0.0, 0.0), [1001]), cam)}[1000].counted
     far = {p.pid: p for p in people_truth(_World(), _Truth(1.0, (-2.5, 0.0, 0.0), [1000]), cam)}
     assert far[1000].position_m == pytest.approx((5.5, 0.0)) and not far[1000].counted
+
+
+@pytest.mark.parametrize("v_mps", [0.0, 0.5, 0.95])
+def test_an_intruder_steps_in_front_of_where_the_robot_will_be(v_mps):
+    """Seed 000's experiment 2, as open-space-person's [intruders] stage it: the person comes
+    into the camera's view while still well off the robot's path (not on a constant bearing
+    from outside the view into contact) and stops ahead_m in front of the robot driving
+    straight at any steady speed, standing included."""
+    from hal.settings import CameraSettings
+    from hal.sim.scenario import load_scenario
+    from hal.sim.world import World
+    sc = load_scenario("open-space-person")
+    half_fov = math.radians(CameraSettings().hfov_deg) / 2
+    mount_x = CameraSettings().mount_x_m
+    for seed in range(4):
+        w = World(sc, seed, 0)
+        rps = v_mps / w.drive.wheel_radius_m
+        w.command_wheels(rps, rps)
+        w.advance_to(int((sc.intruders.first_s - 1.0) * 1e9))     # at speed by then
+        n0 = len(w.people)
+        while len(w.people) == n0:
+            w.advance_to(w.t_ns + 5_000_000)
+        person = w.people[-1]
+        appear = next(e for e in reversed(w.events) if e["kind"] == "person-appears")
+        start, stop = (np.asarray(p[:2]) for p in person.spec.waypoints[:2])
+        walk_ns = int(np.linalg.norm(stop - start) / person.spec.speed_mps * 1e9)
+        t_stop = w.t_ns + walk_ns
+        aside_when_seen = None
+        while w.t_ns < t_stop:
+            c, s = math.cos(w.yaw), math.sin(w.yaw)
+            d = person.position(w.t_ns) - (w.x, w.y)
+            fwd, left = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+            if aside_when_seen is None and abs(math.atan2(left, fwd - mount_x)) < half_fov:
+                aside_when_seen = abs(left)
+            w.advance_to(min(w.t_ns + 20_000_000, t_stop))
+        assert aside_when_seen is not None and aside_when_seen > 0.5, (seed, aside_when_seen)
+        c, s = math.cos(w.yaw), math.sin(w.yaw)
+        d = stop - (w.x, w.y)
+        ahead, aside = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        assert ahead == pytest.approx(appear["ahead_m"], abs=0.1) and abs(aside) < 0.1, (seed, ahead, aside)
+
+
+def test_an_intruder_stops_on_this_side_of_the_wall_ahead():
+    """Driving at the hall's end wall (open-space-person's brick end at x = 5.9 m), the lead
+    over the person's walk in would put the stop point behind the wall: it is clipped to the
+    free space ahead, clear of the wall; with less room than the robot's travel over the walk
+    in plus the least ahead_m, nobody steps in. Over these starts and seeds, all three occur."""
+    import dataclasses
+    from hal.sim.scenario import load_scenario
+    from hal.sim.world import World
+    base = load_scenario("open-space-person")
+    spec = base.intruders
+    v_mps, wall_x, gap_m = 0.95, 5.9, 0.3
+    seen = set()
+    for start_x_m in (1.0, 2.2, 3.6):
+        # at 0.95 m/s the robot is near start_x_m at the first appearance (first_s = 4 s)
+        sc = dataclasses.replace(base, robot=dataclasses.replace(base.robot, start=(start_x_m - 3.8, 0.0)))
+        for seed in range(4):
+            w = World(sc, seed, 0)
+            rps = v_mps / w.drive.wheel_radius_m
+            w.command_wheels(rps, rps)
+            n0 = len(w.people)
+            while len(w.people) == n0 and w.t_ns < (spec.first_s + 0.1) * 1e9:
+                w.advance_to(w.t_ns + 5_000_000)
+            room = wall_x - w.x - spec.radius_m - gap_m
+            travel = w.v * spec.side_m / spec.speed_mps
+            if room < travel + spec.ahead_m[0] - 0.05:
+                assert len(w.people) == n0, "an intruder stepped in with no room ahead"
+                seen.add("none")
+                continue
+            assert len(w.people) == n0 + 1
+            stop = np.asarray(w.people[-1].spec.waypoints[1][:2])
+            appear = next(e for e in reversed(w.events) if e["kind"] == "person-appears")
+            assert stop[0] <= wall_x - spec.radius_m - gap_m + 1e-6
+            assert appear["lead_m"] == pytest.approx(min(travel + appear["ahead_m"], room), abs=0.02)
+            seen.add("clipped" if travel + appear["ahead_m"] > room else "free")
+    assert seen == {"none", "clipped", "free"}
