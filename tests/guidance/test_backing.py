@@ -88,25 +88,8 @@ def test_after_a_bump_the_contact_is_remembered_and_go_backs_up_before_turning_r
     """soak-hall, 367 s: the robot walked into a bare wall; on go it turned round on the spot,
     swung its corner into the same wall (a wheel stall), and so on at every go. What it
     touched is now an obstacle in its memory: the turn round is boxed in, so it backs up first."""
-    import dataclasses
-
-    from hal.board import build_hal
-    from robotapp.app import App
-    from robotapp.config import load_board
-    config = load_board("mock")
-    hal = build_hal(config.devices, config.path)
-    app = App(hal, config)
-    t0 = hal.clock.now_ns()
-    hal.speech_in.say(t0 + 100 * MS, "go")
-    hal.speech_in.say(t0 + 2500 * MS, "go")
-    read = hal.gyro.read
-
-    def bumped():                          # one sample of a hard knock at 1.5 s
-        s = read()
-        if s is not None and t0 + 1500 * MS <= s.t_ns < t0 + 1540 * MS:
-            return dataclasses.replace(s, accel_mps2=(40.0, 0.0, 9.81))
-        return s
-    hal.gyro.read = bumped
+    from tests.guidance.bumped import bumped_mock_app
+    app, hal, t0 = bumped_mock_app()
     seen = {}
 
     def at_tick_60(robot):                 # just after the bump

@@ -27,22 +27,10 @@ def test_mock_robot_guides_after_go_and_stops_on_grip_release():
 def test_after_a_bump_go_turns_the_robot_around_before_it_walks_on():
     """A contact it did not see coming (a bare wall, glass): when the user says go, walking
     straight on would hit it again, so the robot turns back the way it came, and says so."""
-    import dataclasses
     import math
-    config = load_board("mock")
-    hal = build_hal(config.devices, config.path)
-    app = App(hal, config)
-    t0 = hal.clock.now_ns()
-    hal.speech_in.say(t0 + 100 * MS, "go")
-    hal.speech_in.say(t0 + 2500 * MS, "go")
-    read = hal.gyro.read
 
-    def bumped():                          # one sample of a hard knock at 1.5 s
-        s = read()
-        if s is not None and t0 + 1500 * MS <= s.t_ns < t0 + 1540 * MS:
-            return dataclasses.replace(s, accel_mps2=(40.0, 0.0, 9.81))
-        return s
-    hal.gyro.read = bumped
+    from tests.guidance.bumped import bumped_mock_app
+    app, hal, t0 = bumped_mock_app()
     app.run(77, close_hal=False)          # to just after the second go (2.53 s)
     robot = app.robot
     events = [(e["kind"], e.get("causes")) for e in robot.events]
