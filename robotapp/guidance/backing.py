@@ -32,11 +32,6 @@ class BackingUp:
         self._clear_xy: tuple[float, float] | None = None   # where a quarter turn first had room
 
     @property
-    def active(self) -> bool:
-        """Announced: guidance's own stop message would contradict what the user was told."""
-        return self._announced_ns is not None
-
-    @property
     def backing(self) -> bool:
         """Under way: it goes on until a turn on the spot has room (see step)."""
         return self._start_xy is not None and self._asked_ns is None

@@ -322,12 +322,16 @@ class Guidance:
         vetoed = limited and wanted and v == 0.0 and omega == 0.0
         # boxed in: what guidance wants is vetoed and neither turn on the spot is clear
         boxed = vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin)
-        turn_clear = False
-        if self.backing.backing:      # room for a quarter turn on the spot, one way or the other
-            quarter_s = math.pi / 2 / spin
-            turn_clear = not (self.sweep.hits(pts, 0.0, spin, quarter_s) and self.sweep.hits(pts, 0.0, -spin, quarter_s))
-        back = self.backing.step(self._now_ns, boxed, self._xy, not self.sweep.hits(pts, -self.gc.back_speed_mps, 0.0),
-                                 self._handle_pushed, turn_clear)
+        back = None
+        if boxed or self.backing.backing:     # the sweeps below only then: not on every tick
+            turn_clear = False
+            if self.backing.backing:      # room for a quarter turn on the spot, one way or the other
+                quarter_s = math.pi / 2 / spin
+                turn_clear = not (self.sweep.hits(pts, 0.0, spin, quarter_s) and self.sweep.hits(pts, 0.0, -spin, quarter_s))
+            back = self.backing.step(self._now_ns, boxed, self._xy, not self.sweep.hits(pts, -self.gc.back_speed_mps, 0.0),
+                                     self._handle_pushed, turn_clear)
+        else:
+            self.backing.reset()
         if back is not None:
             v, omega, reason = back.v_mps, 0.0, back.reason
             if back.say:
