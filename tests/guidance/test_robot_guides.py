@@ -1,17 +1,10 @@
 """The robot on the mock board: perception runs on every new frame, guidance drives only
 while the supervisor allows it."""
-from hal.board import build_hal
-from robotapp.app import App
-from robotapp.config import load_board
-
-MS = 1_000_000
+from tests.guidance.bumped import MS, bumped_mock_app, mock_app
 
 
 def test_mock_robot_guides_after_go_and_stops_on_grip_release():
-    config = load_board("mock")
-    hal = build_hal(config.devices, config.path)
-    app = App(hal, config)
-    t0 = hal.clock.now_ns()
+    app, hal, t0 = mock_app()
     hal.speech_in.say(t0 + 100 * MS, "go")
     hal.cane.set_state(t0 + 4000 * MS, grip=False)
     app.run(180, close_hal=False)
@@ -28,8 +21,6 @@ def test_after_a_bump_go_turns_the_robot_around_before_it_walks_on():
     """A contact it did not see coming (a bare wall, glass): when the user says go, walking
     straight on would hit it again, so the robot turns back the way it came, and says so."""
     import math
-
-    from tests.guidance.bumped import bumped_mock_app
     app, hal, t0 = bumped_mock_app()
     app.run(77, close_hal=False)          # to just after the second go (2.53 s)
     robot = app.robot
