@@ -69,6 +69,8 @@ class GuideRobot:
         self.wants_guiding = config.guide.autostart
         self.stop_reason = "not started"
         self.command = ZERO
+        self._contact_v_mps: float | None = None    # the forward speed at the last contact
+        self._back_off_pending = False               # ... and the user's go after it: back off first
         self.wheel_cmd_rps = (0.0, 0.0)
         self.assessment: Assessment | None = None
         self._frame_seq: int | None = None
@@ -207,10 +209,18 @@ class GuideRobot:
                     self.emit("cleared", causes=cleared)
                 ia.vibrate("ack", now, again=True)
                 ia.say("going", PRIORITY_NAVIGATION, now, key="user-go")
-                if CONTACT_CAUSES & set(cleared):
-                    # it ran into something it did not see (a bare wall, glass): straight on is
-                    # into it again, and the way it came was walked, so it turns back first
-                    self.guidance.turn("around", self.perception.pose_now(now)[2], now)
+                if CONTACT_CAUSES & set(cleared) and self._contact_v_mps is not None:
+                    # it ran into something it did not see (a bare wall, glass): it backs off
+                    # first (a turn beside it swings a corner into it), then, if it walked into
+                    # it, turns back (straight on is into it again; the way it came was walked).
+                    # Not after a stall while turning on the spot: that turn's goal stands, and
+                    # a second turn round would face it back at the wall. Not after backing
+                    # into something: forward is the way away from it.
+                    if self._contact_v_mps > -0.02:
+                        self._back_off_pending = True
+                    if self._contact_v_mps >= 0.05:
+                        self.guidance.turn("around", self.perception.pose_now(now)[2], now)
+                    self._contact_v_mps = None
             elif name in ("stop", "wait"):
                 self.wants_guiding = False
                 self.stop_reason = "you said stop" if name == "stop" else "you said wait"
@@ -258,6 +268,7 @@ class GuideRobot:
         ia, now = self.interaction, self.now_ns
         for cause in new:
             if cause.code in CONTACT_CAUSES:
+                self._contact_v_mps = self.command.v_mps      # what it was doing decides the way out
                 # what it ran into is there, seen or not: the next move goes round it
                 self.perception.remember_contact(
                     self.guidance.sweep.contact_points(self.command.v_mps, self.command.omega_rps), now)
@@ -293,6 +304,9 @@ class GuideRobot:
         if self.mode != Mode.GUIDING:
             self.guidance.hold()
             return ZERO
+        if self._back_off_pending:
+            self._back_off_pending = False
+            self.guidance.back_off()
         d = self.guidance.step(self.now_ns, self.last_percept, self.perception.pose_now(self.now_ns),
                                snap.cane, self.perception.ego.speed_mps)
         # moving people (issue 6): a person on a collision course caps guidance's speed (wait / yield)

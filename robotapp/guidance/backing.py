@@ -4,7 +4,12 @@ corners into the wall). Standing there for ever leaves a blind user stranded, so
 `back_wait_s` it announces that it backs up, waits `back_lead_s` for the user to step back,
 and backs up slowly until a turn on the spot is clear again, and `back_spare_m` more, at
 most `back_max_m`, and never into a remembered obstacle or while the user pushes the handle
-in (the lower limit switch: they are not stepping back). Then it asks the user for help."""
+in (the lower limit switch: they are not stepping back). Then it asks the user for help.
+
+After a contact (a bump, a wheel stall) the robot backs off `back_max_m` on the user's go
+before it turns (`request`): what it touched is there but only the touched points are
+known, and a wall goes on beyond them, so the room a turn seems to have there is not to be
+trusted (soak-hall, 420 s: it backed 5 cm, turned, and stalled its corner on the wall)."""
 from __future__ import annotations
 
 import math
@@ -25,11 +30,22 @@ class BackingUp:
         self.reset()
 
     def reset(self) -> None:
+        self._requested = False                            # a back-off after a contact
         self._boxed_since_ns: int | None = None
         self._announced_ns: int | None = None
         self._start_xy: tuple[float, float] | None = None
         self._asked_ns: int | None = None
         self._clear_xy: tuple[float, float] | None = None   # where a quarter turn first had room
+
+    def request(self) -> None:
+        """Back off now (after the announcement and its lead), the whole back_max_m."""
+        self.reset()
+        self._requested = True
+        self._boxed_since_ns = -(1 << 62)          # no wait for the boxed-in test
+
+    @property
+    def requested(self) -> bool:
+        return self._requested
 
     @property
     def backing(self) -> bool:
@@ -44,17 +60,24 @@ class BackingUp:
         at a time, with a new announcement each time)."""
         gc = self.gc
         if self.backing:
+            backed = math.dist(xy, self._start_xy)
+            if self._requested:
+                if backed < gc.back_max_m and back_clear and not handle_pushed:
+                    return BackStep(-gc.back_speed_mps, None, None, "backing off")
+                self.reset()            # backed off (or cannot): guidance goes on from here
+                return None
             if turn_clear and self._clear_xy is None:
                 self._clear_xy = xy
-            # then back_spare_m more: what it remembers (a contact above all) is known to a few cm
-            if self._clear_xy is not None and math.dist(xy, self._clear_xy) >= gc.back_spare_m:
+            # then back_spare_m more (what it remembers, a contact above all, is known to a few
+            # cm), or less where back_max_m ends it: the turn has room
+            if self._clear_xy is not None and (math.dist(xy, self._clear_xy) >= gc.back_spare_m
+                                               or backed >= gc.back_max_m):
                 self.reset()
                 return None
-            backed = math.hypot(xy[0] - self._start_xy[0], xy[1] - self._start_xy[1])
             if backed < gc.back_max_m and back_clear and not handle_pushed:
                 return BackStep(-gc.back_speed_mps, None, None, "boxed in: backing up")
             return self._ask(now_ns)
-        if not boxed:
+        if not (boxed or self._requested):
             self.reset()
             return None
         if self._boxed_since_ns is None:
@@ -63,7 +86,8 @@ class BackingUp:
             return None
         if self._announced_ns is None:
             self._announced_ns = now_ns
-            return BackStep(0.0, "boxed in. backing up, step back", "turn", "boxed in: backing up soon")
+            say = "backing up, step back" if self._requested else "boxed in. backing up, step back"
+            return BackStep(0.0, say, "turn", "backing off soon" if self._requested else "boxed in: backing up soon")
         if (now_ns - self._announced_ns) / 1e9 < gc.back_lead_s:
             return BackStep(0.0, None, None, "boxed in: backing up soon")
         if self._asked_ns is None:

@@ -84,10 +84,28 @@ def test_it_does_not_back_into_what_it_remembers_behind():
 
 
 
-def test_after_a_bump_the_contact_is_remembered_and_go_backs_up_before_turning_round():
+def test_looks_hemmed_in_between_two_contacts_back_up_then_walk_on():
+    """soak-hall, 430 s: along a bare wall after a bump, the remembered contacts (the front
+    edge's, a corner's) let the robot swing only 40 degrees; no way in that fan was safe and
+    it looked left, right, left for ever. Twice turned back by the sweep is boxed in."""
+    pts = np.array([[-0.964, -0.083], [0.421, -0.011], [0.371, -0.098], [0.297, -0.228],
+                    [0.235, -0.336], [0.097, 0.287], [-0.097, -0.287]])
+    ear = Ear()
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), pts, 20.0)
+    back = [t for t, _, _, d in log if d.v_mps < 0]
+    assert back, "never backed up"
+    said = ear.said
+    assert "boxed in. backing up, step back" in said and "boxed in. please pull me back a step" not in said
+    assert said[:said.index("boxed in. backing up, step back")].count("turning left to look") <= 2
+    walked = [(t, x) for t, x, _, d in log if t > back[-1] and d.v_mps > 0]
+    assert walked and walked[-1][1] - walked[0][1] > 1.0, "did not walk on after backing up"
+
+
+def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_round():
     """soak-hall, 367 s: the robot walked into a bare wall; on go it turned round on the spot,
     swung its corner into the same wall (a wheel stall), and so on at every go. What it
-    touched is now an obstacle in its memory: the turn round is boxed in, so it backs up first."""
+    touched is now an obstacle in its memory, and on go it backs off back_max_m (announced,
+    after the lead) before it turns round: a wall goes on beyond the points it touched."""
     from tests.guidance.bumped import bumped_mock_app
     app, hal, t0 = bumped_mock_app()
     seen = {}
@@ -96,7 +114,7 @@ def test_after_a_bump_the_contact_is_remembered_and_go_backs_up_before_turning_r
         if robot.ticks == 60:
             seen["mem"] = robot.perception.memory.points_robot(robot.perception.pose_now(robot.now_ns))
     app.after_tick.append(at_tick_60)
-    app.run(240, close_hal=False)          # the second go at 2.5 s, then 2 s boxed in, 1.5 s lead
+    app.run(240, close_hal=False)          # the second go at 2.5 s, the 1.5 s lead, 3 s of backing
     robot = app.robot
     assert any(e["kind"] == "safety" and "bump" in e["causes"] for e in robot.events)
     mem = seen["mem"]
@@ -104,9 +122,12 @@ def test_after_a_bump_the_contact_is_remembered_and_go_backs_up_before_turning_r
     touched = mem[(mem[:, 0] > front) & (mem[:, 0] < front + 0.1) & (np.abs(mem[:, 1]) < DRIVE.footprint_width_m / 2)]
     assert len(touched) >= 2, mem
     said = hal.speech_out.texts() + [m.text for m in robot.interaction._queue]
-    assert "boxed in. backing up, step back" in said
+    assert "backing up, step back" in said
     back = [(t, c) for t, c in hal.drive.commands if c[0] < 0 and c[1] < 0]
-    assert back and all(t > t0 + (2500 + 1000 * (GC.back_wait_s + GC.back_lead_s)) * MS for t, _ in back)
+    assert back and all(t > t0 + (2500 + 1000 * GC.back_lead_s) * MS for t, _ in back)
+    # it backs the whole back_max_m at back_speed_mps (the mock's wheels follow their commands)
+    backing_s = (back[-1][0] - back[0][0]) / 1e9
+    assert backing_s >= 0.9 * GC.back_max_m / GC.back_speed_mps, backing_s
     # then the turn round on the spot (the mock's gyro does not turn with the wheels: it ends there)
     t_back = back[-1][0]
     assert any(t > t_back and c[0] * c[1] < 0 for t, c in hal.drive.commands)

@@ -33,3 +33,34 @@ def test_after_a_bump_go_turns_the_robot_around_before_it_walks_on():
     assert g._spin and abs(abs(math.remainder(g.goal_heading_rad - heading, 2 * math.pi)) - math.pi) < 0.2
     assert "turning around" in [m.text for m in robot.interaction._queue] + hal.speech_out.texts()
     hal.close()
+
+
+
+def test_a_stall_while_turning_on_the_spot_backs_off_on_go_and_keeps_the_turns_goal():
+    """soak-hall, 423 s: the corner stalled on a wall while the robot turned round after a
+    bump; on go it turned round again, which faced it back at the wall it had walked into.
+    Go after a stall on the spot backs off first and keeps the turn's goal; go after a
+    bump while walking backs off and turns round."""
+    import math
+
+    from robotapp.interaction.commands import Command
+    from robotapp.robot import MotionCommand
+    from robotapp.safety import Assessment, Cause, Verdict
+    for v_mps, omega_rps, turns_round in ((0.0, 0.8, False), (0.5, 0.0, True), (-0.1, 0.0, False)):
+        app, hal, t0 = mock_app()
+        hal.speech_in.say(t0 + 100 * MS, "go")
+        app.run(10, close_hal=False)
+        robot = app.robot
+        g = robot.guidance
+        goal = g.goal_heading_rad
+        robot.command = MotionCommand(v_mps, omega_rps)          # what it did when it touched
+        robot.guard(Assessment(Verdict.FAULT, 0.0, [Cause("wheel-stall", "a wheel is blocked", Verdict.FAULT)], True))
+        robot.supervisor.user_said_go = lambda: ["wheel-stall"]
+        robot.handle_commands([Command("go", "go", 0.95)])
+        turned = abs(math.remainder(g.goal_heading_rad - goal, 2 * math.pi))
+        assert (abs(turned - math.pi) < 1e-6) if turns_round else turned < 1e-6, (v_mps, turned)
+        assert robot._back_off_pending == (v_mps > -0.02), v_mps
+        robot.supervisor.user_said_go = lambda: []
+        app.run(13, close_hal=False)           # three ticks more (the loop counts from the start)
+        assert g.backing.requested == (v_mps > -0.02)
+        hal.close()
