@@ -85,6 +85,7 @@ typedef int32_t v8i32 __attribute__((vector_size(32)));
 typedef uint64_t v2u64 __attribute__((vector_size(16)));
 typedef uint8_t v16u8 __attribute__((vector_size(16)));
 typedef int16_t v16i16 __attribute__((vector_size(32)));
+typedef uint64_t v4u64 __attribute__((vector_size(32)));
 /* 8 bytes at p, zero-extended to 8 int16 lanes: one 8-byte load and one interleave with
    zeros (little-endian lanes), which compilers emit as movq + punpcklbw (or NEON uxtl) */
 static ALWAYS_INLINE v8i16 load8_u8(const uint8_t *p) {
@@ -222,101 +223,110 @@ static inline int32_t ey_at(const uint8_t *s, int h, int w, int x, int y) {
    each cell, the first in raster order on ties. The cells tile columns [x0, x1) and rows
    [y0, y1) in bands of `cell` rows. The rows of a smoothed frame are fed in order
    (cellmax_row; smooth_level does it while they are still in cache), and each folds its
-   strengths into the band's per-column maximum and the first band row reaching it (kept
-   relative to the band in uint16: frames are at most 32767 px a side), so no strength is
-   stored. At a band's last row each cell reduces its columns: the maximum, then the least
-   (row, column) among the columns holding it.
+   strengths into the band's per-column maximum and the first band row reaching it, so no
+   strength is stored. For cells of at most 64 rows (the default setting up to about
+   1080p) one int16 key holds both, strength << rb | (2^rb - 1 - row) (<= 510 x 64 + 63),
+   so the fold is one compare and one select; larger cells keep the row apart (in uint16,
+   relative to the band: frames are at most 32767 px a side). At a band's last row each
+   cell reduces its columns in one pass: the greatest maximum, then the least (row, column)
+   among the columns holding it.
    Columns [xa, xb) have both neighbours inside the frame; with vectors they go in 32-px
    chunks (chunk_at), and a chunk's slots are 16 for its even columns then 16 for its odd
    ones: 32 bytes read as 16 u16 lanes give the even pixel in the low byte and the odd one
    in the high byte, so no shuffle is needed (as in hsmooth_row). A column of two chunks
-   gets the same values in both. The border columns 0 and w - 1 (grids only) follow. */
+   gets the same values in both. The border columns 0 and w - 1 (grids only) follow. The
+   reduction reads the slots through a column -> slot map, so they are never reordered. */
 typedef struct {
     int x0, x1, y0, y1, cell, nx;     /* the region and the cell size; cells per band */
     int xa, xb, nch, nvs;             /* vector columns, their chunks and slots */
-    int16_t *cm, *ccm;                /* per slot, then per column: the band's maxima */
-    uint16_t *cr, *ccr;               /* and the first band row reaching them */
+    int rb;                           /* the key's row bits (1..6), 0: rows kept in cr */
+    int16_t *cm;                      /* per slot: the band's maxima (keys if rb) */
+    uint16_t *cr;                     /* and the first band row reaching them (if !rb) */
+    uint16_t *slot;                   /* per column x - x0: its slot */
     int16_t *best; int32_t *bx, *by;  /* per cell, row-major */
 } cellmax_t;
 
-/* scratch: 4 RING_ROW(w) uint16 of the frame's width w */
+/* scratch: 3 RING_ROW(w) uint16 of the frame's width w, shared by every cellmax_t: each
+   uses it only while its frame is smoothed (cellmax_row fills the map at its first row) */
 static void cellmax_init(cellmax_t *c, int w, int x0, int x1, int y0, int y1, int cell, uint16_t *scratch,
                          int16_t *best, int32_t *bx, int32_t *by) {
     c->x0 = x0; c->x1 = x1; c->y0 = y0; c->y1 = y1; c->cell = cell;
+    c->rb = 1;
+    while ((1 << c->rb) < cell) ++c->rb;
+    if (c->rb > 6) c->rb = 0;
     c->nx = (x1 - x0 + cell - 1) / cell;
     c->xa = x0 > 1 ? x0 : 1; c->xb = x1 < w - 1 ? x1 : w - 1;
     int nv = c->xb > c->xa ? c->xb - c->xa : 0;
     c->nch = chunks32(nv); c->nvs = c->nch ? 32 * c->nch : nv;
     c->cm = (int16_t *)scratch; c->cr = scratch + RING_ROW(w);
-    c->ccm = (int16_t *)(scratch + 2 * RING_ROW(w)); c->ccr = scratch + 3 * RING_ROW(w);
+    c->slot = scratch + 2 * RING_ROW(w);
     c->best = best; c->bx = bx; c->by = by;
 }
 
-#ifdef HAVE_VECTOR_EXT
-typedef int16_t v32i16 __attribute__((vector_size(64)));
-/* 16 even then 16 odd lanes at src back to 32 values in column order at dst */
-static ALWAYS_INLINE void interleave32(const int16_t *src, int16_t *dst) {
-    v16i16 e, o;
-    memcpy(&e, src, 32); memcpy(&o, src + 16, 32);
-    v32i16 r = __builtin_shufflevector(e, o, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23,
-                                       8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
-    memcpy(dst, &r, 64);
-}
-#endif
-
-/* the band's slots back in column order, ccm/ccr[x - x0] */
-static void cellmax_unpack(cellmax_t *c) {
+/* the column -> slot map (see cellmax_t) */
+static void cellmax_map(cellmax_t *c) {
     int nv = c->xb - c->xa;
-    int16_t *dm = c->ccm + (c->xa - c->x0);
-    uint16_t *dr = c->ccr + (c->xa - c->x0);
-#ifdef HAVE_VECTOR_EXT
-    for (int k = 0; k < c->nch; ++k) {  /* the overlapping last chunk rewrites the same values */
+    uint16_t *m = c->slot + (c->xa - c->x0);
+    for (int k = 0; k < c->nch; ++k) {  /* the overlapping last chunk maps to the same values */
         size_t x = chunk_at(k, nv);
-        interleave32(c->cm + 32 * k, dm + x); interleave32((int16_t *)c->cr + 32 * k, (int16_t *)dr + x);
+        for (int i = 0; i < 32; ++i) m[x + i] = (uint16_t)(32 * k + (i & 1) * 16 + i / 2);
     }
-#endif
     if (!c->nch)
-        for (int i = 0; i < nv; ++i) { dm[i] = c->cm[i]; dr[i] = c->cr[i]; }
-    if (c->x0 < c->xa) { c->ccm[0] = c->cm[c->nvs]; c->ccr[0] = c->cr[c->nvs]; }
-    if (c->xb < c->x1) {
-        int i = c->x1 - 1 - c->x0;
-        c->ccm[i] = c->cm[c->nvs + 1]; c->ccr[i] = c->cr[c->nvs + 1];
-    }
+        for (int i = 0; i < nv; ++i) m[i] = (uint16_t)i;
+    if (c->x0 < c->xa) c->slot[0] = (uint16_t)c->nvs;
+    if (c->xb < c->x1) c->slot[c->x1 - 1 - c->x0] = (uint16_t)(c->nvs + 1);
 }
 
 #ifdef HAVE_VECTOR_EXT
-/* fold the 16 strengths |ex| + |ey| of band row ry into the slots at cm, cr (vectors
-   passed by pointer: a 32-byte vector has no fixed ABI on the baseline target) */
+/* fold the 16 strengths |ex| + |ey| of band row ry into the slots at cm, cr; rk is the
+   key's row part 2^rb - 1 - ry if rb, else ry (vectors passed by pointer: a 32-byte vector
+   has no fixed ABI on the baseline target) */
 static ALWAYS_INLINE void cellmax_lanes(int16_t *cm, uint16_t *cr, const v16i16 *ex, const v16i16 *ey,
-                                        const v16i16 *ry) {
+                                        const v16i16 *rk, int rb) {
     v16i16 sx = *ex >> 15, sy = *ey >> 15;  /* |a| = (a ^ sign) - sign */
     v16i16 m = ((*ex ^ sx) - sx) + ((*ey ^ sy) - sy), c, q;
-    memcpy(&c, cm, 32); memcpy(&q, cr, 32);
-    v16i16 gt = m > c;  /* lanes -1 where m is a new maximum */
-    c = (m & gt) | (c & ~gt); q = (*ry & gt) | (q & ~gt);
-    memcpy(cm, &c, 32); memcpy(cr, &q, 32);
+    memcpy(&c, cm, 32);
+    if (rb) {
+        v16i16 key = (m << rb) | *rk, gt = key > c;
+        c = (key & gt) | (c & ~gt);
+    } else {
+        memcpy(&q, cr, 32);
+        v16i16 gt = m > c;  /* lanes -1 where m is a new maximum */
+        c = (m & gt) | (c & ~gt); q = (*rk & gt) | (q & ~gt);
+        memcpy(cr, &q, 32);
+    }
+    memcpy(cm, &c, 32);
 }
 #endif
 
-static inline void cellmax_px(int16_t m, uint16_t ry, int16_t *cm, uint16_t *cr) {
-    if (m > *cm) { *cm = m; *cr = ry; }
+static inline void cellmax_px(const cellmax_t *c, int m, int ry, int i) {
+    if (c->rb) {
+        int16_t key = (int16_t)(m << c->rb | ((1 << c->rb) - 1 - ry));
+        if (key > c->cm[i]) c->cm[i] = key;
+    } else if (m > c->cm[i]) {
+        c->cm[i] = (int16_t)m; c->cr[i] = (uint16_t)ry;
+    }
 }
 
-/* the cells of band `band` (rows from yb) from the slots */
+/* the cells of band `band` (rows from yb) from the slots: per cell the greatest key
+   (the slot's key if rb, else strength << 16 | (65535 - row); strengths >= 0 after a
+   band), the first column on ties, so no branch depends on the data */
 static void cellmax_reduce(cellmax_t *c, int band, int yb) {
-    int n = c->x1 - c->x0;
-    cellmax_unpack(c);
-    const int16_t *cm = c->ccm;
-    const uint16_t *cr = c->ccr;
+    int n = c->x1 - c->x0, sh = c->rb ? c->rb : 16;
+    const int32_t rmax = (1 << sh) - 1;
+    const int16_t *cm = c->cm;
+    const uint16_t *cr = c->cr, *slot = c->slot;
     for (int q = 0; q < c->nx; ++q) {
         int xs = q * c->cell, xe = xs + c->cell < n ? xs + c->cell : n;
-        int16_t b = -1;
-        for (int x = xs; x < xe; ++x) b = cm[x] > b ? cm[x] : b;
-        int bxx = xs, brow = 65536;
-        for (int x = xs; x < xe; ++x)
-            if (cm[x] == b && cr[x] < brow) { brow = cr[x]; bxx = x; }
+        int32_t bk = -1; int bxx = xs;
+        for (int x = xs; x < xe; ++x) {
+            int sl = slot[x];
+            int32_t key = c->rb ? cm[sl] : (int32_t)cm[sl] * 65536 + (65535 - cr[sl]);
+            bxx = key > bk ? x : bxx;
+            bk = key > bk ? key : bk;
+        }
         size_t o = (size_t)band * c->nx + q;
-        c->best[o] = b; c->bx[o] = c->x0 + bxx; c->by[o] = yb + brow;
+        c->best[o] = (int16_t)(bk >> sh); c->bx[o] = c->x0 + bxx; c->by[o] = yb + rmax - (bk & rmax);
     }
 }
 
@@ -325,17 +335,21 @@ static void cellmax_row(cellmax_t *c, const uint8_t *s, int h, int w, int y) {
     if (y < c->y0 || y >= c->y1) return;
     int band = (y - c->y0) / c->cell, yb = c->y0 + band * c->cell;
     int ye = yb + c->cell < c->y1 ? yb + c->cell : c->y1;
-    uint16_t ry = (uint16_t)(y - yb);
+    int ry = y - yb;
+    if (y == c->y0) cellmax_map(c);
     if (y == yb) {  /* below every strength: the band's first row sets every slot */
-        for (int k = 0; k < c->nvs + 2; ++k) { c->cm[k] = -1; c->cr[k] = 0; }
+        for (int k = 0; k < c->nvs + 2; ++k) c->cm[k] = -1;
+        if (!c->rb)
+            for (int k = 0; k < c->nvs + 2; ++k) c->cr[k] = 0;
     }
     const uint8_t *r = s + (size_t)y * w;
     const uint8_t *up = s + (size_t)(y > 0 ? y - 1 : 0) * w, *dn = s + (size_t)(y + 1 < h ? y + 1 : h - 1) * w;
-    int16_t *restrict cm = c->cm;
-    uint16_t *restrict cr = c->cr;
     const int xa = c->xa, nv = c->xb - c->xa;
 #ifdef HAVE_VECTOR_EXT
-    const v16i16 vry = (v16i16){0} + (int16_t)ry;
+    const int rb = c->rb;
+    int16_t *restrict cm = c->cm;
+    uint16_t *restrict cr = c->cr;
+    const v16i16 vrk = (v16i16){0} + (int16_t)(rb ? (1 << rb) - 1 - ry : ry);
     for (int k = 0; k < c->nch; ++k) {
         size_t x = (size_t)xa + chunk_at(k, nv);
         v16u16 A, B, D, U;  /* bytes x+1.., x-1.. of the row; x.. below and above */
@@ -343,21 +357,21 @@ static void cellmax_row(cellmax_t *c, const uint8_t *s, int h, int w, int y) {
         memcpy(&D, dn + x, 32); memcpy(&U, up + x, 32);
         v16i16 exe = (v16i16)(A & 255) - (v16i16)(B & 255), exo = (v16i16)(A >> 8) - (v16i16)(B >> 8);
         v16i16 eye = (v16i16)(D & 255) - (v16i16)(U & 255), eyo = (v16i16)(D >> 8) - (v16i16)(U >> 8);
-        cellmax_lanes(cm + 32 * k, cr + 32 * k, &exe, &eye, &vry);
-        cellmax_lanes(cm + 32 * k + 16, cr + 32 * k + 16, &exo, &eyo, &vry);
+        cellmax_lanes(cm + 32 * k, cr + 32 * k, &exe, &eye, &vrk, rb);
+        cellmax_lanes(cm + 32 * k + 16, cr + 32 * k + 16, &exo, &eyo, &vrk, rb);
     }
 #endif
     if (!c->nch)
         for (int i = 0; i < nv; ++i) {
             size_t x = (size_t)(xa + i);
             int a = r[x + 1] - r[x - 1], b = dn[x] - up[x];
-            cellmax_px((int16_t)((a < 0 ? -a : a) + (b < 0 ? -b : b)), ry, cm + i, cr + i);
+            cellmax_px(c, absi(a) + absi(b), ry, i);
         }
     /* the border columns, Ex with the replicated border */
-    if (c->x0 < xa) cellmax_px((int16_t)(absi(ex_at(s, w, c->x0, y)) + absi(dn[c->x0] - up[c->x0])), ry, cm + c->nvs, cr + c->nvs);
+    if (c->x0 < xa) cellmax_px(c, absi(ex_at(s, w, c->x0, y)) + absi(dn[c->x0] - up[c->x0]), ry, c->nvs);
     if (c->xb < c->x1) {
         int x = c->x1 - 1;
-        cellmax_px((int16_t)(absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x])), ry, cm + c->nvs + 1, cr + c->nvs + 1);
+        cellmax_px(c, absi(ex_at(s, w, x, y)) + absi(dn[x] - up[x]), ry, c->nvs + 1);
     }
     if (y == ye - 1) cellmax_reduce(c, band, yb);
 }
@@ -455,7 +469,10 @@ static int select_end(cellmax_t *c, const params_t *p, int32_t *xs, int32_t *ys,
 /* The gradient features Ex, Ey of s on the ww x wh window at (X0, Y0) (row stride ww),
    each at the coordinates clamped into the frame, exactly what reference._gather of the
    gradient images reads: window reads then never clamp. Interior windows (one pixel clear
-   of every side) take 8 lanes at a time. */
+   of every side) take 8 lanes at a time; the others clamp each row and column once, into
+   index tables, not each pixel (coarse levels have many points near a side).
+   ww, wh <= FW_MAX. */
+#define FW_MAX (GE_MAX + 2 * MAX_PATCH_RADIUS + 1)
 static void feature_window(const uint8_t *s, int h, int w, int X0, int Y0, int ww, int wh,
                            int16_t *restrict gx, int16_t *restrict gy) {
     if (X0 >= 1 && X0 + ww < w && Y0 >= 1 && Y0 + wh < h) {
@@ -480,37 +497,70 @@ static void feature_window(const uint8_t *s, int h, int w, int X0, int Y0, int w
         }
         return;
     }
+    int xc[FW_MAX], xp[FW_MAX], xm[FW_MAX];  /* a column clamped, and its clamped neighbours */
+    for (int i = 0; i < ww; ++i) {
+        xc[i] = clampi(X0 + i, 0, w - 1);
+        xp[i] = xc[i] + 1 < w ? xc[i] + 1 : w - 1; xm[i] = xc[i] > 0 ? xc[i] - 1 : 0;
+    }
     for (int j = 0; j < wh; ++j) {
-        int yy = clampi(Y0 + j, 0, h - 1);
+        int yc = clampi(Y0 + j, 0, h - 1);
+        const uint8_t *r = s + (size_t)yc * w, *dn = s + (size_t)(yc + 1 < h ? yc + 1 : h - 1) * w,
+                      *up = s + (size_t)(yc > 0 ? yc - 1 : 0) * w;
         for (int i = 0; i < ww; ++i) {
-            int xx = clampi(X0 + i, 0, w - 1);
-            gx[j * ww + i] = (int16_t)ex_at(s, w, xx, yy);
-            gy[j * ww + i] = (int16_t)ey_at(s, h, w, xx, yy);
+            gx[j * ww + i] = (int16_t)(r[xp[i]] - r[xm[i]]);
+            gy[j * ww + i] = (int16_t)(dn[xc[i]] - up[xc[i]]);
         }
     }
 }
 
+/* feature_window for ww <= 16 into rows of stride 16 (the columns from ww on are unused):
+   with vectors one 16-lane row each, which AVX2 does in one instruction per tap. Interior
+   windows read up to 17 - ww bytes past their rows' ends: the level buffer's pad keeps
+   that in bounds on the last row. */
+static void feature_window16(const uint8_t *s, int h, int w, int X0, int Y0, int ww, int wh,
+                             int16_t *restrict gx, int16_t *restrict gy) {
+#ifdef HAVE_VECTOR_EXT
+    if (X0 >= 1 && X0 + ww < w && Y0 >= 1 && Y0 + wh < h) {
+        for (int j = 0; j < wh; ++j) {
+            const uint8_t *r = s + (size_t)(Y0 + j) * w + X0;
+            v16i16 a, b, c, d;
+            load16_u8(&a, r + 1); load16_u8(&b, r - 1); load16_u8(&c, r + w); load16_u8(&d, r - w);
+            a -= b; c -= d;
+            memcpy(gx + 16 * j, &a, 32); memcpy(gy + 16 * j, &c, 32);
+        }
+        return;
+    }
+#endif
+    feature_window(s, h, w, X0, Y0, 16, wh, gx, gy);
+}
+
 /* The default 3x3 patch of reference.feature_costs on the local feature windows (stride
-   cs, each row readable 4 lanes wide): per patch row one 8-lane vector {Ex[0..3], Ey[0..3]},
-   lanes 3 and 7 zero in the template t3 and masked in the window; the squares in int32
-   (|d| <= 510). GCC/Clang vector extensions, so SSE, AVX2 and NEON builds all use
-   vectors and give the same sums; other compilers take the scalar loop. */
+   cs, each row readable 4 lanes wide): per patch row 8 int16 lanes {Ex[0..3], Ey[0..3]},
+   lanes 3 and 7 zero in the template t3 and masked in the window, rows 0 and 1 in one
+   16-lane vector. The squares (|d| <= 510) are summed by a plain int16 loop, which
+   compilers turn into multiply-add-pairs (pmaddwd, NEON smlal): int32, no widening step.
+   GCC/Clang vector extensions, so SSE, AVX2 and NEON builds all use vectors and give the
+   same sums; other compilers take the scalar loop. */
 static ALWAYS_INLINE int32_t patch_cost3(const int16_t *cx, const int16_t *cy, int cs,
                                          const int16_t *t3) {
 #ifdef HAVE_VECTOR_EXT
-    const v8i16 keep = {-1, -1, -1, 0, -1, -1, -1, 0};
-    v8i32 acc = {0, 0, 0, 0, 0, 0, 0, 0};
-    for (int j = 0; j < 3; ++j) {
-        uint64_t lo, hi;
-        v8i16 t;
-        memcpy(&lo, cx + j * cs, 8); memcpy(&hi, cy + j * cs, 8);
-        memcpy(&t, t3 + 8 * j, 16);
-        v2u64 q = {lo, hi};
-        v8i16 d = t - ((v8i16)q & keep);
-        v8i32 e = __builtin_convertvector(d, v8i32);
-        acc += e * e;
-    }
-    return acc[0] + acc[1] + acc[2] + acc[3] + acc[4] + acc[5] + acc[6] + acc[7];
+    const v16i16 keep01 = {-1, -1, -1, 0, -1, -1, -1, 0, -1, -1, -1, 0, -1, -1, -1, 0};
+    const v8i16 keep2 = {-1, -1, -1, 0, -1, -1, -1, 0};
+    uint64_t x0, y0, x1, y1, x2, y2;
+    memcpy(&x0, cx, 8); memcpy(&y0, cy, 8);
+    memcpy(&x1, cx + cs, 8); memcpy(&y1, cy + cs, 8);
+    memcpy(&x2, cx + 2 * cs, 8); memcpy(&y2, cy + 2 * cs, 8);
+    v16i16 t01; v8i16 t2;
+    memcpy(&t01, t3, 32); memcpy(&t2, t3 + 16, 16);
+    v4u64 q01 = {x0, y0, x1, y1};
+    v2u64 q2 = {x2, y2};
+    v16i16 d01 = t01 - ((v16i16)q01 & keep01);
+    v8i16 d2 = t2 - ((v8i16)q2 & keep2);
+    int16_t d[24];
+    memcpy(d, &d01, 32); memcpy(d + 16, &d2, 16);
+    int32_t acc = 0;
+    for (int k = 0; k < 24; ++k) acc += d[k] * d[k];
+    return acc;
 #else
     int32_t acc = 0;
     for (int j = 0; j < 3; ++j)
@@ -523,14 +573,15 @@ static ALWAYS_INLINE int32_t patch_cost3(const int16_t *cx, const int16_t *cy, i
 }
 
 /* one term of reference.feature_costs: SSD of gradient features over the patch whose
-   top-left is at cx, cy in the local windows of curr (stride cs) */
+   top-left is at cx, cy in the local windows of curr (stride cs); the template f0x, f0y
+   has stride fs (t3: its 3x3 layout for patch_cost3) */
 static int32_t patch_cost(const int16_t *cx, const int16_t *cy, int cs, int side,
-                          const int16_t *f0x, const int16_t *f0y, const int16_t *t3) {
+                          const int16_t *f0x, const int16_t *f0y, int fs, const int16_t *t3) {
     if (side == 3) return patch_cost3(cx, cy, cs, t3);
     int32_t acc = 0;
     for (int j = 0; j < side; ++j) {
         const int16_t *gx = cx + j * cs, *gy = cy + j * cs;
-        const int16_t *ax = f0x + j * side, *ay = f0y + j * side;
+        const int16_t *ax = f0x + j * fs, *ay = f0y + j * fs;
         for (int i = 0; i < side; ++i) {
             int32_t dx = ax[i] - gx[i], dy = ay[i] - gy[i];
             acc += dx * dx + dy * dy;
@@ -549,19 +600,19 @@ static int32_t parabola_q8(int64_t cm, int64_t c0, int64_t cp) {
 
 typedef struct { int64_t det, trace, resid; } refine_out_t;
 
-/* Interior window of reference.refine: sums of gx e, gy e (int32: <= 225 * 255 * 4080)
-   and e^2 with e the Q4 residual of the bilinear sample. The sample is separable, x then
-   y (exactly the four-weight sum: the products distribute), so each image row is
-   interpolated once for the two window rows it serves; the residual loops run flat over
-   the window in int16 x int16 -> int32 products, which compilers turn into multiply-add
-   vector instructions. e^2 sums in int32 up to 11x11 (121 * 4080^2 < 2^31), else int64. */
-static ALWAYS_INLINE void lk_window(
-    const uint8_t *base, int w, const int side, const int16_t *t, const int16_t *gx,
-    const int16_t *gy, int32_t fx, int32_t fy, int32_t *acc, int64_t *resid) {
-    /* Q8 grey: a ax + b fx <= 255 (ax + fx) = 255 * 256, so uint16 holds it exactly */
-    uint16_t hr[(WIN_SIDE_MAX + 1) * WIN_SIDE_MAX + 16];
-    int16_t e[WIN_MAX];
-    const int32_t ax = 256 - fx, ay = 256 - fy, n = side * side;
+/* The window of reference.refine: sums of gx e, gy e (int32: <= 225 * 255 * 4080) and
+   e^2 with e the Q4 residual of the bilinear sample. The sample is separable, x then y
+   (exactly the four-weight sum: the products distribute), so each image row is
+   interpolated once for the two window rows it serves (lk_rows, or lk_rows_clamped on a
+   frame's border), into hr: Q8 grey, a ax + b fx <= 255 (ax + fx) = 255 * 256, so uint16
+   holds it exactly. The residual loops run flat over the window in int16 x int16 ->
+   int32 products, which compilers turn into multiply-add vector instructions. e^2 sums in
+   int32 up to 11x11 (121 * 4080^2 < 2^31), else int64. */
+#define HR_MAX ((WIN_SIDE_MAX + 1) * WIN_SIDE_MAX + 16)
+
+/* the x pass on the side + 1 rows from base, whose window lies inside the frame */
+static ALWAYS_INLINE void lk_rows(const uint8_t *base, int w, const int side, int32_t fx, uint16_t *hr) {
+    const int32_t ax = 256 - fx;
 #ifdef HAVE_VECTOR_EXT
     /* a window row in one or two 8-lane u16 halves (side <= 15), stored at its place in
        the flat layout: lanes past side are overwritten by the next row (the last row's are
@@ -586,7 +637,39 @@ static ALWAYS_INLINE void lk_window(
         for (int i = 0; i < side; ++i) h[i] = (uint16_t)(ra[i] * ax + ra[i + 1] * fx);
     }
 #endif
-    for (int k = 0; k < n; ++k) e[k] = (int16_t)(((hr[k] * ay + hr[k + side] * fy + 2048) >> 12) - t[k]);
+}
+
+/* the same at coordinates clamped into the frame (window top-left x0, y0), each row and
+   column clamped once */
+static void lk_rows_clamped(const uint8_t *s, int h, int w, int x0, int y0, int side, int32_t fx,
+                            uint16_t *hr) {
+    const int32_t ax = 256 - fx;
+    int xa[WIN_SIDE_MAX], xb[WIN_SIDE_MAX];
+    for (int i = 0; i < side; ++i) { xa[i] = clampi(x0 + i, 0, w - 1); xb[i] = clampi(x0 + i + 1, 0, w - 1); }
+    for (int j = 0; j <= side; ++j) {
+        const uint8_t *ra = s + (size_t)clampi(y0 + j, 0, h - 1) * w;
+        for (int i = 0; i < side; ++i) hr[j * side + i] = (uint16_t)(ra[xa[i]] * ax + ra[xb[i]] * fx);
+    }
+}
+
+static ALWAYS_INLINE void lk_residual(const uint16_t *hr, const int side, const int16_t *t, const int16_t *gx,
+                                      const int16_t *gy, int32_t fy, int32_t *acc, int64_t *resid) {
+    int16_t e[WIN_MAX];
+    const int n = side * side;
+    /* e = ((a (256 - fy) + b fy + 2048) >> 12) - t for a, b = hr[k], hr[k + side], in 16-bit
+       lanes: with a fy = 256 ph + pl and b fy = 256 qh + ql that is
+       (a - ph + qh + ((ql - pl + 2048) >> 8)) >> 4 - t, where the sum before the shift is
+       the true (a (256 - fy) + b fy + 2048) >> 8 in [0, 65288] (so exact modulo 2^16) and
+       ql - pl + 2048 in [1793, 2303]; ph, qh are high halves of 16 x 16 products
+       (pmulhuw, NEON umull), instead of 32-bit multiplies */
+    const uint16_t f16 = (uint16_t)fy, f8 = (uint16_t)(fy << 8);
+    for (int k = 0; k < n; ++k) {
+        uint16_t a = hr[k], b = hr[k + side];
+        uint16_t ph = (uint16_t)(((uint32_t)a * f8) >> 16), qh = (uint16_t)(((uint32_t)b * f8) >> 16);
+        uint16_t pl = (uint16_t)(a * f16) & 255, ql = (uint16_t)(b * f16) & 255;
+        uint16_t x8 = (uint16_t)(a - ph + qh + (uint16_t)(ql + 2048 - pl) / 256);
+        e[k] = (int16_t)((x8 >> 4) - t[k]);
+    }
     int32_t bx = 0, by = 0;
     for (int k = 0; k < n; ++k) bx += gx[k] * e[k];
     for (int k = 0; k < n; ++k) by += gy[k] * e[k];
@@ -604,12 +687,13 @@ static ALWAYS_INLINE void lk_window(
 
 
 /* reference.refine; side = 2r + 1 is a compile-time constant in the specialised copies
-   below, so the window loops unroll and vectorise */
+   below, so the window loops unroll and vectorise. gx, gy: prev's features on the window
+   (feature_window at x - r, y - r; track_level makes them, its template is inside). */
 static ALWAYS_INLINE void refine_body(const level_t *L, int x, int y, int32_t *du, int32_t *dv,
-                                      const int r, int iters, refine_out_t *ro) {
+                                      const int r, int iters, const int16_t *gx, const int16_t *gy,
+                                      refine_out_t *ro) {
     const int w = L->w, h = L->h, side = 2 * r + 1, wn = side * side;
-    int16_t t[WIN_MAX], gx[WIN_MAX], gy[WIN_MAX];  /* T in Q4 grey <= 4080; g <= 255 */
-    feature_window(L->s0, h, w, x - r, y - r, side, side, gx, gy);
+    int16_t t[WIN_MAX];  /* T in Q4 grey <= 4080; g <= 255 */
     if (x - r >= 0 && x + r < w && y - r >= 0 && y + r < h) {
         for (int j = 0; j < side; ++j) {
             const uint8_t *restrict sr = L->s0 + (size_t)(y - r + j) * w + (x - r);
@@ -617,10 +701,11 @@ static ALWAYS_INLINE void refine_body(const level_t *L, int x, int y, int32_t *d
             for (int i = 0; i < side; ++i) tk[i] = (int16_t)(sr[i] << 4);
         }
     } else {
+        int xc[WIN_SIDE_MAX];
+        for (int i = 0; i < side; ++i) xc[i] = clampi(x - r + i, 0, w - 1);
         for (int j = 0; j < side; ++j) {
-            int yy = clampi(y - r + j, 0, h - 1);
-            for (int i = 0; i < side; ++i)
-                t[j * side + i] = (int16_t)(L->s0[(size_t)yy * w + clampi(x - r + i, 0, w - 1)] << 4);
+            const uint8_t *sr = L->s0 + (size_t)clampi(y - r + j, 0, h - 1) * w;
+            for (int i = 0; i < side; ++i) t[j * side + i] = (int16_t)(sr[xc[i]] << 4);
         }
     }
     int32_t s11 = 0, s12 = 0, s22 = 0;  /* <= 225 * 255^2: fits int32 */
@@ -633,30 +718,15 @@ static ALWAYS_INLINE void refine_body(const level_t *L, int x, int y, int32_t *d
     for (int it = 0; it < n_eval; ++it) {
         int32_t ix = floor_div256(*du), iy = floor_div256(*dv);
         int32_t fx = *du - ix * 256, fy = *dv - iy * 256;
-        int64_t bx = 0, by = 0;
-        resid = 0;
         int x0 = x - r + ix, y0 = y - r + iy;
-        if (x0 >= 0 && x0 + side < w && y0 >= 0 && y0 + side < h) {
-            int32_t acc[2];
-            lk_window(L->s1 + (size_t)y0 * w + x0, w, side, t, gx, gy, fx, fy, acc, &resid);
-            bx = acc[0]; by = acc[1];
-        } else {
-            /* w_ab = Q16 weight of S1[y+a][x+b]; equal to interpolating x then y exactly */
-            int32_t w00 = (256 - fx) * (256 - fy), w01 = fx * (256 - fy);
-            int32_t w10 = (256 - fx) * fy, w11 = fx * fy;
-            for (int j = 0; j < side; ++j) {
-                int ya = clampi(y0 + j, 0, h - 1), yb = clampi(y0 + j + 1, 0, h - 1);
-                for (int i = 0; i < side; ++i) {
-                    int xa = clampi(x0 + i, 0, w - 1), xb = clampi(x0 + i + 1, 0, w - 1);
-                    const uint8_t *s1 = L->s1;
-                    int32_t j16 = s1[(size_t)ya * w + xa] * w00 + s1[(size_t)ya * w + xb] * w01
-                                + s1[(size_t)yb * w + xa] * w10 + s1[(size_t)yb * w + xb] * w11;
-                    int k = j * side + i;
-                    int32_t e = ((j16 + 2048) >> 12) - t[k];
-                    bx += gx[k] * e; by += gy[k] * e; resid += (int64_t)e * e;
-                }
-            }
-        }
+        uint16_t hr[HR_MAX];
+        if (x0 >= 0 && x0 + side < w && y0 >= 0 && y0 + side < h)
+            lk_rows(L->s1 + (size_t)y0 * w + x0, w, side, fx, hr);
+        else
+            lk_rows_clamped(L->s1, h, w, x0, y0, side, fx, hr);
+        int32_t acc[2];
+        lk_residual(hr, side, t, gx, gy, fy, acc, &resid);
+        int64_t bx = acc[0], by = acc[1];
         if (it < iters && det > 0) {
             int64_t su = -div_round(32 * (a22 * bx - a12 * by), det);
             int64_t sv = -div_round(32 * (a11 * by - a12 * bx), det);
@@ -668,10 +738,10 @@ static ALWAYS_INLINE void refine_body(const level_t *L, int x, int y, int32_t *d
 }
 
 static void refine(const level_t *L, int x, int y, int32_t *du, int32_t *dv, int r, int iters,
-                   refine_out_t *ro) {
-    if (r == 4) refine_body(L, x, y, du, dv, 4, iters, ro);       /* the default 9x9 */
-    else if (r == 3) refine_body(L, x, y, du, dv, 3, iters, ro);  /* the 7x7 variant */
-    else refine_body(L, x, y, du, dv, r, iters, ro);
+                   const int16_t *gx, const int16_t *gy, refine_out_t *ro) {
+    if (r == 4) refine_body(L, x, y, du, dv, 4, iters, gx, gy, ro);       /* the default 9x9 */
+    else if (r == 3) refine_body(L, x, y, du, dv, 3, iters, gx, gy, ro);  /* the 7x7 variant */
+    else refine_body(L, x, y, du, dv, r, iters, gx, gy, ro);
 }
 
 /* One level of reference.track for one point: candidates (eq. 4), best, parabola, refine. */
@@ -684,9 +754,10 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     int32_t fx = ex_at(L->s0, w, x, y), fy = ey_at(L->s0, h, w, x, y);
     int32_t et = 2 * ((int32_t)L->s1[(size_t)clampi(y + iv0, 0, h - 1) * w + clampi(x + iu0, 0, w - 1)]
                       - (int32_t)L->s0[o0]);
-    uint8_t mask[GE_MAX * GE_MAX];
-    /* the candidates as v << 6 | u (ge <= 33): decoding them needs no division by ge */
-    int16_t list[2 * (2 * MAX_SEARCH_RADIUS + 1)];
+    uint8_t mask[GE_MAX * GE_MAX + 1];  /* the candidates; the last byte: a sink for unused lanes */
+    /* the candidates as v << 6 | u (ge <= 33): decoding them needs no division by ge; one
+       spare entry, which a lane that adds nothing may write */
+    int16_t list[2 * (2 * MAX_SEARCH_RADIUS + 1) + 1];
     memset(mask, 0, (size_t)ge * ge);
     /* rows: c(u) = fx u + base_l along u (base_l = fy l + et); columns: c(v) = fy v + base_l
        along v. A linear c changes sign at most once; its place m is the first index whose
@@ -715,12 +786,13 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
             pick = (pick & ~(under | over)) | (lo & under) | (hi & over);
             v8i16 gu = pass == 0 ? pick : l, gv = pass == 0 ? l : pick;  /* grid u, v - n - 1 */
             gu += (int16_t)(n + 1); gv += (int16_t)(n + 1);
-            v8i16 k = gv * (int16_t)ge + gu, uv = (gv << 6) | gu;
+            v8i16 uv = (gv << 6) | gu;
             v8i16 ok = (before >= 1) & (before <= (int16_t)(2 * n + 2)) & (l <= (int16_t)n);
-            for (int i = 0; i < 8; ++i) {
-                if (!ok[i]) continue;
-                if (!mask[k[i]]) list[count++] = uv[i];
-                mask[k[i]] = 1;
+            for (int i = 0; i < 8; ++i) {  /* no branch on the data: lanes mispredict */
+                int kk = ok[i] ? gv[i] * ge + gu[i] : GE_MAX * GE_MAX;
+                list[count] = uv[i];
+                count += ok[i] & !mask[kk];
+                mask[kk] = 1;
             }
         }
 #else
@@ -746,23 +818,40 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
             }
         mask[bi] = 1; list[0] = (int16_t)((bi / ge) << 6 | bi % ge); count = 1;
     }
-    /* the template (prev's features on the patch) and curr's features on every position
-       the extended grid's patches cover, one spare column so 3x3 rows read 4 lanes */
-    int16_t f0x[PATCH_MAX], f0y[PATCH_MAX], t3[24] = {0};
-    feature_window(L->s0, h, w, x - pr, y - pr, side, side, f0x, f0y);
+    /* prev's features on the refinement window (refine reads them), and the template:
+       prev's features on the patch (f0x, f0y, row stride fs), a part of that window unless
+       the patch is the larger */
+    const int rr = p->refine_radius, rs = 2 * rr + 1;
+    int16_t gx[WIN_MAX], gy[WIN_MAX];
+    feature_window(L->s0, h, w, x - rr, y - rr, rs, rs, gx, gy);
+    int16_t f0xb[PATCH_MAX], f0yb[PATCH_MAX], t3[24] = {0};
+    const int16_t *f0x = gx + (rr - pr) * (rs + 1), *f0y = gy + (rr - pr) * (rs + 1);
+    int fs = rs;
+    if (pr > rr) {
+        feature_window(L->s0, h, w, x - pr, y - pr, side, side, f0xb, f0yb);
+        f0x = f0xb; f0y = f0yb; fs = side;
+    }
     if (side == 3)
         for (int j = 0; j < 3; ++j)
-            for (int i = 0; i < 3; ++i) { t3[8 * j + i] = f0x[3 * j + i]; t3[8 * j + 4 + i] = f0y[3 * j + i]; }
-    const int cs = ge + side;  /* (ge - 1) + side columns are read, plus the spare */
+            for (int i = 0; i < 3; ++i) { t3[8 * j + i] = f0x[fs * j + i]; t3[8 * j + 4 + i] = f0y[fs * j + i]; }
+    /* curr's features on every position the extended grid's patches cover, one spare
+       column so 3x3 rows read 4 lanes */
+    int cs = ge + side;  /* (ge - 1) + side columns are read, plus the spare */
     int16_t c1x[(GE_MAX + 2 * MAX_PATCH_RADIUS + 1) * (GE_MAX + 2 * MAX_PATCH_RADIUS)];
     int16_t c1y[(GE_MAX + 2 * MAX_PATCH_RADIUS + 1) * (GE_MAX + 2 * MAX_PATCH_RADIUS)];
-    feature_window(L->s1, h, w, x + iu0 - n - 1 - pr, y + iv0 - n - 1 - pr, cs, ge + side - 1, c1x, c1y);
+    const int X1 = x + iu0 - n - 1 - pr, Y1 = y + iv0 - n - 1 - pr, h1 = ge + side - 1;
+    if (cs <= 16) {  /* the default: one 16-lane row each */
+        feature_window16(L->s1, h, w, X1, Y1, cs, h1, c1x, c1y);
+        cs = 16;
+    } else {
+        feature_window(L->s1, h, w, X1, Y1, cs, h1, c1x, c1y);
+    }
     int32_t cost[GE_MAX * GE_MAX];
     /* the least cost, the first in raster order (the least k) on ties */
     int32_t bestcost = INT32_MAX; int bk = GE_MAX * GE_MAX, bu = 0, bv = 0;
     for (int c = 0; c < count; ++c) {
         int u = list[c] & 63, v = list[c] >> 6, k = v * ge + u;
-        cost[k] = patch_cost(c1x + v * cs + u, c1y + v * cs + u, cs, side, f0x, f0y, t3);
+        cost[k] = patch_cost(c1x + v * cs + u, c1y + v * cs + u, cs, side, f0x, f0y, fs, t3);
         if (cost[k] < bestcost || (cost[k] == bestcost && k < bk)) { bestcost = cost[k]; bk = k; bu = u; bv = v; }
     }
     int extra = 0;
@@ -770,7 +859,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     for (int q = 0; q < 4; ++q) {
         int uu = bu + nb[q][0], vv = bv + nb[q][1], k = vv * ge + uu;
         if (!mask[k]) {
-            cost[k] = patch_cost(c1x + vv * cs + uu, c1y + vv * cs + uu, cs, side, f0x, f0y, t3);
+            cost[k] = patch_cost(c1x + vv * cs + uu, c1y + vv * cs + uu, cs, side, f0x, f0y, fs, t3);
             ++extra;
         }
     }
@@ -780,7 +869,7 @@ static void track_level(const level_t *L, int x, int y, const params_t *p, int i
     *n_cand = count; *n_eval = count + extra;
     *du = (iu0 + bu - 1 - n) * 256 + offu;
     *dv = (iv0 + bv - 1 - n) * 256 + offv;
-    refine(L, x, y, du, dv, p->refine_radius, iters, ro);
+    refine(L, x, y, du, dv, rr, iters, gx, gy, ro);
 }
 
 /* reference.quality_of */
@@ -791,6 +880,17 @@ static int32_t quality_of(const refine_out_t *ro, int r) {
 }
 
 typedef struct { int32_t *x, *y, *u, *v, *q, *cand, *eval; } outs_t;
+
+/* reference.track's prediction for a point at (x, y) of a level: twice the median vector
+   of its cell in the coarser grid (gu NULL: none, zero) */
+static inline void predict(const int32_t *gu, const int32_t *gv, int pny, int pnx, int G, int x, int y,
+                           int32_t *du, int32_t *dv) {
+    *du = 0; *dv = 0;
+    if (!gu) return;
+    int py = clampi((y >> 1) / G, 0, pny - 1), px = clampi((x >> 1) / G, 0, pnx - 1);
+    *du = 2 * gu[py * pnx + px]; *dv = 2 * gv[py * pnx + px];
+}
+
 
 /* reference.median3x3: 3x3 median with replicated border */
 static void median3x3(const int32_t *a, int h, int w, int32_t *out) {
@@ -833,12 +933,12 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         gcells += (size_t)gny[k] * gnx[k];
     }
     /* per level: s0, s1 (u8), then a zeroed pad: the Gauss-Newton rows read up to 16
-       bytes past a window row (lanes nobody uses). Scratch: eight RING_ROW(w) uint16
+       bytes past a window row (lanes nobody uses). Scratch: seven RING_ROW(w) uint16
        (smooth_level's ring and line, then the cell maxima's). Per coarse cell: u, v, mu,
        mv (int32) and its strength (int16); the cells' strongest pixels go to mu, mv, which
        are scratch until the median needs them. */
     uint8_t *u8buf = malloc(2 * total + 64);
-    uint16_t *tmp = malloc(8 * RING_ROW(w) * sizeof(uint16_t));
+    uint16_t *tmp = malloc(7 * RING_ROW(w) * sizeof(uint16_t));
     int32_t *gbuf = malloc(gcells * (4 * sizeof(int32_t) + sizeof(int16_t)) + 1);
     if (!u8buf || !tmp || !gbuf) { free(u8buf); free(tmp); free(gbuf); return -1; }
     memset(u8buf + 2 * total, 0, 64);
@@ -894,11 +994,8 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         const int32_t *gbx = mu, *gby = mv;
         for (int c = 0; c < nc; ++c) {
             int bx = gbx[c], by = gby[c];
-            int32_t du = 0, dv = 0;
-            if (grid_u) {
-                int py = clampi((by >> 1) / G, 0, pny - 1), px = clampi((bx >> 1) / G, 0, pnx - 1);
-                du = 2 * grid_u[py * pnx + px]; dv = 2 * grid_v[py * pnx + px];
-            }
+            int32_t du, dv;
+            predict(grid_u, grid_v, pny, pnx, G, bx, by, &du, &dv);
             int nc_, ne_; refine_out_t ro;
             track_level(L, bx, by, p, coarse_iters, &du, &dv, &nc_, &ne_, &ro);
             u[c] = du; v[c] = dv;
@@ -908,13 +1005,10 @@ KERNEL_ENTRY static int flow_compute(const uint8_t *prev, const uint8_t *curr, i
         grid_u = mu; grid_v = mv; pny = ny; pnx = nx;
     }
     for (int i = 0; i < np; ++i) {
-        int32_t du = 0, dv = 0;
+        int32_t du, dv;
         int nc = 0, ne = 0;
         refine_out_t ro = {0, 0, 0};
-        if (grid_u) {
-            int py = clampi((o->y[i] >> 1) / G, 0, pny - 1), px = clampi((o->x[i] >> 1) / G, 0, pnx - 1);
-            du = 2 * grid_u[py * pnx + px]; dv = 2 * grid_v[py * pnx + px];
-        }
+        predict(grid_u, grid_v, pny, pnx, G, o->x[i], o->y[i], &du, &dv);
         track_level(&lv[0], o->x[i], o->y[i], p, p->refine_iters, &du, &dv, &nc, &ne, &ro);
         o->u[i] = du; o->v[i] = dv; o->q[i] = quality_of(&ro, p->refine_radius);
         o->cand[i] = nc; o->eval[i] = ne;
@@ -1036,7 +1130,11 @@ static PyObject *py_compute(PyObject *self, PyObject *args) {
         n = flow_compute(prev.buf, curr.buf, h, w, &p, have_pts ? bp.buf : NULL, npts, cap, &o);
         Py_END_ALLOW_THREADS
         if (n < 0) { PyErr_NoMemory(); goto done; }
-        res = PyLong_FromLong(n);
+        /* the sums of candidates and evaluations too: FlowResult's means, which would cost
+           two NumPy reductions per frame, more than this loop */
+        long long sum_cand = 0, sum_eval = 0;
+        for (int i = 0; i < n; ++i) { sum_cand += o.cand[i]; sum_eval += o.eval[i]; }
+        res = Py_BuildValue("(iLL)", n, sum_cand, sum_eval);
     }
 done:
     for (size_t i = 0; i < sizeof all / sizeof all[0]; ++i) PyBuffer_Release(all[i]);
@@ -1078,7 +1176,8 @@ static PyObject *py_fullsearch(PyObject *self, PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"compute", py_compute, METH_VARARGS,
-     "compute(prev, curr, h, w, params, points|None, x, y, u, v, q, cand, eval) -> n"},
+     "compute(prev, curr, h, w, params, points|None, x, y, u, v, q, cand, eval)\n"
+     "-> (n, sum of cand, sum of eval)"},
     {"fullsearch", py_fullsearch, METH_VARARGS,
      "fullsearch(prev, curr, h, w, radius, patch_radius, points, u, v) -> n"},
     {NULL, NULL, 0, NULL}};
@@ -1087,4 +1186,10 @@ static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_flowcore",
                                     "C kernel of robotapp.flow (bit-identical to reference.py)",
                                     -1, methods, NULL, NULL, NULL, NULL};
 
-PyMODINIT_FUNC PyInit__flowcore(void) { return PyModule_Create(&moddef); }
+/* API_VERSION 2: compute returns (n, sums) instead of n; FlowCore checks it at load time,
+   so a kernel built from older source still runs (core.py then takes the old path) */
+PyMODINIT_FUNC PyInit__flowcore(void) {
+    PyObject *m = PyModule_Create(&moddef);
+    if (m && PyModule_AddIntConstant(m, "API_VERSION", 2) < 0) { Py_DECREF(m); return NULL; }
+    return m;
+}

@@ -128,6 +128,12 @@ class FlowCore:
                             "using the NumPy reference (slow)", exc)
         self.backend = "c" if self._c is not None else "reference"
         self._c_params = self.params.as_c_tuple()
+        # API_VERSION 2 returns the sums of candidates and evaluations with the count; a
+        # kernel built from older source returns the count only (still correct, a bit slower)
+        self._c_sums = getattr(self._c, "API_VERSION", 1) >= 2
+        if self._c is not None and not self._c_sums:
+            log.warning("flow: robotapp.flow._flowcore was built from older source; rebuild it "
+                        "(pip install -e .) for its faster interface")
 
     def compute(self, prev_u8: np.ndarray, curr_u8: np.ndarray, points=None) -> FlowResult:
         prev = np.asarray(prev_u8)
@@ -152,23 +158,34 @@ class FlowCore:
                              or pts[:, 1].min() < 0 or pts[:, 1].max() >= h):
                 raise ValueError(f"points must lie inside the {w}x{h} frame")
             pts = np.ascontiguousarray(pts, np.int32)
-        raw = self._run(prev, curr, pts)
-        n = raw["x"].size
-        cand_mean = float(raw["candidates"].mean()) if n else 0.0
-        eval_mean = float(raw["evaluations"].mean()) if n else 0.0
+        outs, cand_sum, eval_sum = self._run(prev, curr, pts)
+        n = outs[0].size
+        # exact integer sums: the same floats as the arrays' .mean()
+        cand_mean = cand_sum / n if n else 0.0
+        eval_mean = eval_sum / n if n else 0.0
         if self.params.min_quality > 0:
-            keep = raw["quality"] >= self.params.min_quality
-            raw = {k: a[keep] for k, a in raw.items()}
+            keep = outs[4] >= self.params.min_quality
+            outs = [a[keep] for a in outs]
+        x, y, u_q8, v_q8, quality, candidates, _ = outs
         return FlowResult(
-            x=raw["x"], y=raw["y"], u_q8=raw["u_q8"], v_q8=raw["v_q8"], quality=raw["quality"],
-            candidates=raw["candidates"], candidates_mean=cand_mean, evaluations_mean=eval_mean,
-            n_tracked=n, backend=self.backend,
+            x=x, y=y, u_q8=u_q8, v_q8=v_q8, quality=quality, candidates=candidates,
+            candidates_mean=cand_mean, evaluations_mean=eval_mean, n_tracked=n,
+            backend=self.backend,
         )
 
-    def _run(self, prev: np.ndarray, curr: np.ndarray, pts) -> dict:
+    def _run(self, prev: np.ndarray, curr: np.ndarray, pts):
+        """The outputs in _OUTPUTS' order and the sums of candidates and evaluations. The C
+        path does little per frame in Python: after a kernel run the interpreter's data are
+        out of cache, so each NumPy call costs several microseconds (a VGA frame is ~1 ms)."""
         if self._c is None:
-            return reference.compute(prev, curr, pts, self.params)
+            raw = reference.compute(prev, curr, pts, self.params)
+            return ([raw[k] for k in _OUTPUTS], int(raw["candidates"].sum()),
+                    int(raw["evaluations"].sum()))
         cap = len(pts) if pts is not None else self.params.max_points
         block = np.empty((len(_OUTPUTS), cap), np.int32)   # one allocation for the seven outputs
-        n = self._c.compute(prev, curr, prev.shape[0], prev.shape[1], self._c_params, pts, *block)
-        return dict(zip(_OUTPUTS, block[:, :n]))
+        res = self._c.compute(prev, curr, prev.shape[0], prev.shape[1], self._c_params, pts, *block)
+        if not self._c_sums:
+            out = block[:, :res]
+            return out, int(out[5].sum()), int(out[6].sum())
+        n, cand_sum, eval_sum = res
+        return (block if n == cap else block[:, :n]), cand_sum, eval_sum

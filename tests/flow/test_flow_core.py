@@ -207,3 +207,34 @@ def test_auto_uses_the_c_kernel_when_built(caplog):
     with caplog.at_level(logging.WARNING):
         assert FlowCore().backend == "c"
     assert not caplog.records
+
+
+@pytest.mark.skipif("c" not in BACKENDS, reason="C kernel not built")
+def test_kernel_built_from_older_source_still_runs_with_one_warning(monkeypatch, caplog):
+    # An installed kernel older than core.py (API 1: compute returns the count only, no
+    # API_VERSION) gives the same result through the old path, and one warning per core.
+    import types
+
+    import robotapp.flow._flowcore as kernel
+
+    def compute_api1(*args):
+        res = kernel.compute(*args)
+        return res if isinstance(res, int) else res[0]
+
+    old = types.SimpleNamespace(compute=compute_api1, fullsearch=kernel.fullsearch)
+    monkeypatch.setattr(core_mod, "_load_c", lambda: old)
+    b = synth.to_u8(synth.texture(60, 80, seed=2), 2.0, np.random.default_rng(0))
+    c = np.roll(b, (1, -2), axis=(0, 1))
+    with caplog.at_level(logging.WARNING, logger="robotapp.flow.core"):
+        core = FlowCore(FlowParams(), backend="auto")
+        fs = [core.compute(b, c) for _ in range(3)]
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "older source" in warnings[0].getMessage()
+    monkeypatch.undo()
+    new = FlowCore(FlowParams(), backend="c").compute(b, c)
+    for f in fs:
+        assert f.backend == "c"
+        for k in ("x", "y", "u_q8", "v_q8", "quality", "candidates"):
+            np.testing.assert_array_equal(getattr(f, k), getattr(new, k))
+        assert (f.candidates_mean, f.evaluations_mean, f.n_tracked) == (
+            new.candidates_mean, new.evaluations_mean, new.n_tracked)

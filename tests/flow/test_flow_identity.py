@@ -140,6 +140,29 @@ def test_c_equals_reference_across_selection_chunk_widths(w, cell, kind):
     assert_identical(params, prev, curr)
 
 
+# The cell maxima keep a cell's strength and row in one int16 key for cells of up to 64
+# rows (the row in 1 to 6 bits) and apart for larger ones: cells on both sides of each
+# bit boundary and of the 64-row limit, for the selection (cell_px) and the coarse grids
+# (grid_cell_px), with ties between the strongest pixels ("flat"), the largest strengths
+# (0/255 blocks: |Ex| + |Ey| up to 510 fills the key's top bits) and plain texture.
+@pytest.mark.parametrize("cell", [2, 3, 4, 5, 33, 64, 65, 100])
+@pytest.mark.parametrize("kind", ["texture", "flat", "saturated"])
+def test_c_equals_reference_across_cell_key_widths(cell, kind):
+    h, w = 150, 210
+    base = synth.texture(h, w, seed=cell)
+    rng = np.random.default_rng(cell)
+    prev = synth.to_u8(base, 2.0, rng)
+    if kind == "flat":
+        prev = np.where(prev > 128, 200, 40).astype(np.uint8)
+    if kind == "saturated":
+        blocks = rng.integers(0, 2, (h // 2 + 1, w // 2 + 1)) * 255
+        prev = np.kron(blocks, np.ones((2, 2)))[:h, :w].astype(np.uint8)
+    curr = synth.to_u8(synth.translate(base, 1.6, -0.9), 2.0, rng)
+    params = FlowParams(levels=2, min_gradient=0, max_points=1 << 16, cell_px=cell,
+                        grid_cell_px=cell, refine_radius=2)
+    assert_identical(params, prev, curr)
+
+
 # The eq. 4 candidates are counted 8 lines at a time in int16 lanes: the largest search
 # radius (31 lines, four chunks) with saturated 0/255 frames, which give the largest
 # gradients and temporal differences, and so the largest |c| = |Ex u + Ey v + Et|.
