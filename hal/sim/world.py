@@ -475,9 +475,12 @@ class World:
             elif ext < u.extension_min_m:          # pushes the handle in: cannot go faster than it
                 self.s_user = self.s_att - u.cane_length_m - u.extension_min_m
                 self.v_user = min(self.v_user, v_att)
-            elif target == 0.0 and abs(self.v_user) < 0.05:
-                # standing: the user lets the handle settle back to the middle of its travel
+            if target == 0.0 and abs(self.v_user) < 0.05:
+                # standing: the user lets the handle settle back to the middle of its travel,
+                # from its ends too (a user who walked into a stopped robot's handle does not
+                # go on pushing it; clamped at the end, ext rounds to just under it for ever)
                 mid = (u.extension_min_m + u.extension_max_m) / 2
+                ext = self.s_att - self.s_user - u.cane_length_m
                 self.s_user += max(-0.05 * dt, min(0.05 * dt, ext - mid))
             ext = self.s_att - self.s_user - u.cane_length_m
         self.ext = ext
