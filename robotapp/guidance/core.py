@@ -54,7 +54,6 @@ class Guidance:
         self._blocked_turned = False
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
-        self._look_flips = 0                           # looks the sweep turned the other way, this blocked spell
         self._now_ns = 0
         self._pace_bound = False                       # last tick wanted the full pace (no obstacle, no turn)
         self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
@@ -94,7 +93,6 @@ class Guidance:
         self._last_ns = None
         self._pending = None
         self._blocked_since = None
-        self._look_flips = 0
         self.backing.reset()
 
     # ------------------------------------------------------------ helpers
@@ -195,7 +193,6 @@ class Guidance:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False
-        self._look_flips = 0
         if (choice is None or choice.safe) and (self._look_until_ns is None or now_ns >= self._look_until_ns):
             self._look_side = None
         err = rel
@@ -258,10 +255,6 @@ class Guidance:
             self._blocked_since = now_ns
             self._say("no safe way. stopping", PRIORITY_SAFETY, now_ns, "no-way")
             self._vibrate("stop", now_ns)
-        if self.hemmed_in:
-            # the looks have swung between what the body would hit on either side: looking
-            # on finds nothing new (soak-hall, 430 s: along a bare wall, a contact ahead)
-            return self._out(0.0, 0.0, dt, "no safe way: hemmed in")
         if not self._blocked_turned and (now_ns - self._blocked_since) / 1e9 >= gc.blocked_wait_s:
             left, right = self._openness(percept)
             side = 1.0 if left >= right else -1.0
@@ -284,7 +277,6 @@ class Guidance:
                 omega = math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err)
                 if self.sweep.hits(self._obstacles, 0.0, omega) and not self.sweep.hits(self._obstacles, 0.0, -omega):
                     # that way swings the body into something beside it: look the other way
-                    self._look_flips += 1
                     self._look_side = -math.copysign(1.0, err)
                     self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))
                     omega = -omega
@@ -292,13 +284,6 @@ class Guidance:
             self._blocked_since = now_ns          # turned; wait and look again
             self._blocked_turned = False
         return self._out(0.0, 0.0, dt, "no safe way")
-
-    @property
-    def hemmed_in(self) -> bool:
-        """The looks of this blocked spell were turned back by the sweep twice: the robot can
-        only swing between two things it would hit, and no way it can look along is safe.
-        Boxed in like a corner: it backs up."""
-        return self._look_flips >= 2
 
     def _openness(self, percept) -> tuple[float, float]:
         """How open the left and the right are, over a fan wider than the view (the way round a
@@ -340,10 +325,9 @@ class Guidance:
         pts, spin = self._obstacles, self.gc.turn_rate_rps
         vetoed = limited and wanted and v == 0.0 and omega == 0.0
         # boxed in: what guidance wants is vetoed and neither turn on the spot is clear
-        boxed = self.hemmed_in or (vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin))
+        boxed = vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin)
         back = None
-        was_backing = self.backing.backing
-        if boxed or was_backing or self.backing.requested:     # the sweeps below only then: not on every tick
+        if boxed or self.backing.backing or self.backing.requested:     # the sweeps below only then: not on every tick
             turn_clear = False
             if self.backing.backing:      # room for a quarter turn on the spot, one way or the other
                 quarter_s = math.pi / 2 / spin
@@ -352,11 +336,6 @@ class Guidance:
                                      self._handle_pushed, turn_clear)
         else:
             self.backing.reset()
-        if was_backing and not self.backing.backing and back is None:
-            # backed up until a turn has room: stop, wait and look anew from here
-            self._look_flips = 0
-            self._blocked_since = self._now_ns if self._blocked_since is not None else None
-            self._blocked_turned = False
         if back is not None:
             v, omega, reason = back.v_mps, 0.0, back.reason
             if back.say:

@@ -84,23 +84,6 @@ def test_it_does_not_back_into_what_it_remembers_behind():
 
 
 
-def test_looks_hemmed_in_between_two_contacts_back_up_then_walk_on():
-    """soak-hall, 430 s: along a bare wall after a bump, the remembered contacts (the front
-    edge's, a corner's) let the robot swing only 40 degrees; no way in that fan was safe and
-    it looked left, right, left for ever. Twice turned back by the sweep is boxed in."""
-    pts = np.array([[-0.964, -0.083], [0.421, -0.011], [0.371, -0.098], [0.297, -0.228],
-                    [0.235, -0.336], [0.097, 0.287], [-0.097, -0.287]])
-    ear = Ear()
-    log = drive(Guidance(GC, DRIVE, (320, 240), ear), pts, 20.0)
-    back = [t for t, _, _, d in log if d.v_mps < 0]
-    assert back, "never backed up"
-    said = ear.said
-    assert "boxed in. backing up, step back" in said and "boxed in. please pull me back a step" not in said
-    assert said[:said.index("boxed in. backing up, step back")].count("turning left to look") <= 2
-    walked = [(t, x) for t, x, _, d in log if t > back[-1] and d.v_mps > 0]
-    assert walked and walked[-1][1] - walked[0][1] > 1.0, "did not walk on after backing up"
-
-
 def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_round():
     """soak-hall, 367 s: the robot walked into a bare wall; on go it turned round on the spot,
     swung its corner into the same wall (a wheel stall), and so on at every go. What it
@@ -132,3 +115,20 @@ def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_
     t_back = back[-1][0]
     assert any(t > t_back and c[0] * c[1] < 0 for t, c in hal.drive.commands)
     hal.close()
+
+
+def test_a_turn_that_gets_room_just_before_back_max_ends_the_backing_without_asking():
+    """The spare distance beyond the point where a quarter turn has room is cut short by
+    back_max_m: the turn has room, so the robot turns instead of asking for help."""
+    from robotapp.guidance.backing import BackingUp
+    b = BackingUp(GC)
+    t, x, step = 0, 0.0, None
+    clear_from_m = GC.back_max_m - GC.back_spare_m / 2
+    for _ in range(400):
+        step = b.step(t, True, (x, 0.0), True, False, turn_clear=-x >= clear_from_m)
+        if step is None and x < 0:
+            break                                  # backed up, and done
+        assert step is None or step.say != "boxed in. please pull me back a step"
+        x += (step.v_mps if step else 0.0) * DT_NS / 1e9
+        t += DT_NS
+    assert step is None and -x >= GC.back_max_m - 1e-3 and not b.backing

@@ -72,8 +72,6 @@ def test_doorway_moves_on(tmp_path_factory):
     assert r["outcome"]["distance_m"] >= 2.5
 
 
-@pytest.mark.xfail(reason="people stepping in from outside the camera's view: the moving-people "
-                          "yield of issue 6 is being integrated in parallel", strict=False)
 @pytest.mark.parametrize("scenario", sorted(PEOPLE))
 def test_people_are_given_room(scenario, tmp_path_factory):
     r = report(scenario, PEOPLE[scenario], tmp_path_factory)

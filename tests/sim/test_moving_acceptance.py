@@ -8,13 +8,10 @@ import pytest
 
 from robotapp.simrun import SimOptions, SimRun
 
-# Not met yet (20 s of each, seed 0): crossing precision 0.88, recall 1.0, frame_recall 0.69,
-# no collision but a person within 0.03 m; open-space-person precision 0.56, recall 1.0,
-# frame_recall 0.48, two collisions with an intruder that walks in from outside the camera's
-# field of view (bearing 55-80 degrees, never a pixel in the image before the contact).
-# The assertions are the acceptance; remove the xfail when they pass.
-pytestmark = [pytest.mark.slow,
-              pytest.mark.xfail(reason="issue 6 acceptance not met yet: moving precision and frame_recall", strict=False)]
+# The detection figures are not met yet (20 s of each, seed 0; session 5: crossing precision
+# 0.87, recall 1.0, frame_recall 0.51): that test is marked; the assertions are the
+# acceptance, remove the xfail when they pass. Giving way and telling the user pass.
+pytestmark = [pytest.mark.slow]
 
 
 @pytest.fixture(scope="module", params=["open-space-person", "crossing"])
@@ -29,6 +26,7 @@ def test_people_are_given_way_without_contact(report):
     assert report["moving"]["min_person_clearance_m"] >= 0.3
 
 
+@pytest.mark.xfail(reason="issue 6 acceptance not met yet: moving precision and frame_recall", strict=False)
 def test_moving_people_are_detected_and_tracked(report):
     m = report["moving"]
     assert m["people_counted"] and m["people_counted"] >= 1
