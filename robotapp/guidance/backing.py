@@ -84,12 +84,13 @@ class BackingUp:
             self._boxed_since_ns = now_ns
         if (now_ns - self._boxed_since_ns) / 1e9 < gc.back_wait_s:
             return None
+        soon = "backing off soon" if self._requested else "boxed in: backing up soon"
         if self._announced_ns is None:
             self._announced_ns = now_ns
             say = "backing up, step back" if self._requested else "boxed in. backing up, step back"
-            return BackStep(0.0, say, "turn", "backing off soon" if self._requested else "boxed in: backing up soon")
+            return BackStep(0.0, say, "turn", soon)
         if (now_ns - self._announced_ns) / 1e9 < gc.back_lead_s:
-            return BackStep(0.0, None, None, "boxed in: backing up soon")
+            return BackStep(0.0, None, None, soon)
         if self._asked_ns is None:
             self._start_xy = xy
             return self.step(now_ns, boxed, xy, back_clear, handle_pushed, turn_clear)
