@@ -41,7 +41,6 @@ class BackingUp:
         """Back off now (after the announcement and its lead), the whole back_max_m."""
         self.reset()
         self._requested = True
-        self._boxed_since_ns = -(1 << 62)          # no wait for the boxed-in test
 
     @property
     def requested(self) -> bool:
@@ -82,7 +81,7 @@ class BackingUp:
             return None
         if self._boxed_since_ns is None:
             self._boxed_since_ns = now_ns
-        if (now_ns - self._boxed_since_ns) / 1e9 < gc.back_wait_s:
+        if not self._requested and (now_ns - self._boxed_since_ns) / 1e9 < gc.back_wait_s:
             return None
         soon = "backing off soon" if self._requested else "boxed in: backing up soon"
         if self._announced_ns is None:
