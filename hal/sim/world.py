@@ -439,9 +439,10 @@ class World:
         u = self.sc.user
         ax, ay = self._attach_point()
         dxa, dya = ax - self._last_att[0], ay - self._last_att[1]
-        ds = math.hypot(dxa, dya)
-        if dxa * math.cos(self.yaw) + dya * math.sin(self.yaw) < 0:
-            ds = -ds
+        # along the robot's heading only: turning on the spot swings the handle sideways, and
+        # that is no step forward or back (counted as one, the looks' back-and-forth walked
+        # the user backwards into the wall behind: crossing, 21.5 s)
+        ds = dxa * math.cos(self.yaw) + dya * math.sin(self.yaw)
         self._last_att = (ax, ay)
         self.s_att += ds
         if self.s_att > self.path[-1][0] + 0.01:

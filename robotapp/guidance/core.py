@@ -54,6 +54,8 @@ class Guidance:
         self._blocked_turned = False
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
+        self._look_flips = 0                           # looks a settled obstacle turned back, this blocked spell
+        self._settled = np.zeros((0, 2))               # the remembered obstacles seen long enough to stay put
         self._now_ns = 0
         self._pace_bound = False                       # last tick wanted the full pace (no obstacle, no turn)
         self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
@@ -93,6 +95,7 @@ class Guidance:
         self._last_ns = None
         self._pending = None
         self._blocked_since = None
+        self._look_flips = 0
         self.backing.reset()
 
     # ------------------------------------------------------------ helpers
@@ -124,6 +127,8 @@ class Guidance:
         self._last_ns = now_ns
         self._now_ns = now_ns
         self._obstacles = percept.memory_points if percept is not None else np.zeros((0, 2))
+        settled = getattr(percept, "settled_points", None)
+        self._settled = self._obstacles if settled is None else settled
         self._xy = (pose[0], pose[1])
         self._handle_pushed = bool(getattr(cane, "lower", False))
         heading = pose[2]
@@ -193,6 +198,7 @@ class Guidance:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False
+        self._look_flips = 0
         if (choice is None or choice.safe) and (self._look_until_ns is None or now_ns >= self._look_until_ns):
             self._look_side = None
         err = rel
@@ -255,6 +261,10 @@ class Guidance:
             self._blocked_since = now_ns
             self._say("no safe way. stopping", PRIORITY_SAFETY, now_ns, "no-way")
             self._vibrate("stop", now_ns)
+        if self.hemmed_in:
+            # the looks have swung between walls the body would hit on either side: looking on
+            # finds nothing new (soak-hall, 623 s: in a corner, facing the wall)
+            return self._out(0.0, 0.0, dt, "no safe way: hemmed in")
         if not self._blocked_turned and (now_ns - self._blocked_since) / 1e9 >= gc.blocked_wait_s:
             left, right = self._openness(percept)
             side = 1.0 if left >= right else -1.0
@@ -277,6 +287,8 @@ class Guidance:
                 omega = math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err)
                 if self.sweep.hits(self._obstacles, 0.0, omega) and not self.sweep.hits(self._obstacles, 0.0, -omega):
                     # that way swings the body into something beside it: look the other way
+                    if self.sweep.hits(self._settled, 0.0, omega):
+                        self._look_flips += 1             # ... something that stays there, not a passer-by
                     self._look_side = -math.copysign(1.0, err)
                     self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))
                     omega = -omega
@@ -284,6 +296,14 @@ class Guidance:
             self._blocked_since = now_ns          # turned; wait and look again
             self._blocked_turned = False
         return self._out(0.0, 0.0, dt, "no safe way")
+
+    @property
+    def hemmed_in(self) -> bool:
+        """The looks of this blocked spell were turned back twice by what stays put (walls,
+        contacts; not people walking past, whose cells are seen a few frames only): the
+        robot can only swing between two things it would hit. Boxed in, like a corner: it
+        backs up."""
+        return self._look_flips >= 2
 
     def _openness(self, percept) -> tuple[float, float]:
         """How open the left and the right are, over a fan wider than the view (the way round a
@@ -325,9 +345,10 @@ class Guidance:
         pts, spin = self._obstacles, self.gc.turn_rate_rps
         vetoed = limited and wanted and v == 0.0 and omega == 0.0
         # boxed in: what guidance wants is vetoed and neither turn on the spot is clear
-        boxed = vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin)
+        boxed = self.hemmed_in or (vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin))
         back = None
-        if boxed or self.backing.backing or self.backing.requested:     # the sweeps below only then: not on every tick
+        was_backing = self.backing.backing
+        if boxed or was_backing or self.backing.requested:     # the sweeps below only then: not on every tick
             turn_clear = False
             if self.backing.backing:      # room for a quarter turn on the spot, one way or the other
                 quarter_s = math.pi / 2 / spin
@@ -336,6 +357,11 @@ class Guidance:
                                      self._handle_pushed, turn_clear)
         else:
             self.backing.reset()
+        if was_backing and not self.backing.backing and back is None:
+            # backed up until a turn has room: stop, wait and look anew from here
+            self._look_flips = 0
+            self._blocked_since = self._now_ns if self._blocked_since is not None else None
+            self._blocked_turned = False
         if back is not None:
             v, omega, reason = back.v_mps, 0.0, back.reason
             if back.say:

@@ -32,15 +32,17 @@ class ObstacleMemory:
     passes beside what it saw); in view only for `memory_in_view_s` while fresh depth arrives
     (what moved away is forgotten). Temporal filtering: a cell counts as an obstacle once
     `min_frames` frames saw it; a mismatched vector rarely lands in the same place twice, a
-    real surface does frame after frame."""
+    real surface does frame after frame; one seen `settled_frames` times (or touched) is
+    taken for something that stays there (a person walking past fills a cell for a few frames)."""
 
     def __init__(self, capacity: int, memory_s: float, in_view_s: float, cell_m: float = 0.15,
-                 min_frames: int = 2):
+                 min_frames: int = 2, settled_frames: int | None = None):
         self.capacity = capacity
         self.memory_ns = int(memory_s * 1e9)
         self.in_view_ns = int(in_view_s * 1e9)
         self.cell_m = cell_m
         self.min_frames = min_frames
+        self.settled_frames = max(min_frames, settled_frames if settled_frames is not None else min_frames)
         self.xy = np.full((capacity, 2), np.nan)
         self.t_ns = np.zeros(capacity, np.int64)
         self.frames = np.zeros(capacity, np.int32)
@@ -59,7 +61,7 @@ class ObstacleMemory:
         return ((ij[:, 0] & 0xFFFFFFF) << 28) | (ij[:, 1] & 0xFFFFFFF)
 
     def add(self, xy_odom: np.ndarray, t_ns: int, certain: bool = False) -> None:
-        """Evidence of this frame; `certain` (a contact, not a view) counts as confirmed at once."""
+        """Evidence of this frame; `certain` (a contact, not a view) counts as settled at once."""
         xy_odom = xy_odom[np.isfinite(xy_odom).all(axis=1)] if len(xy_odom) else xy_odom
         if len(xy_odom) == 0:
             return
@@ -72,7 +74,7 @@ class ObstacleMemory:
             j = self._slot.get(k)
             if j is not None and np.isfinite(self.xy[j, 0]):
                 self.xy[j] += 0.3 * (m - self.xy[j])
-                self.frames[j] = max(self.frames[j] + 1, self.min_frames if certain else 0)
+                self.frames[j] = max(self.frames[j] + 1, self.settled_frames if certain else 0)
                 self.t_ns[j] = t_ns
                 continue
             j = self._i
@@ -80,7 +82,7 @@ class ObstacleMemory:
             if np.isfinite(self.xy[j, 0]):
                 self._slot.pop(int(self.key[j]), None)
             self.xy[j] = m
-            self.frames[j] = self.min_frames if certain else 1
+            self.frames[j] = self.settled_frames if certain else 1
             self.t_ns[j] = t_ns
             self.key[j] = k
             self._slot[k] = j
@@ -118,10 +120,14 @@ class ObstacleMemory:
             self.xy[gone] = np.nan
             self.frames[gone] = 0
 
-    def points_robot(self, pose: tuple[float, float, float], confirmed: bool = True) -> np.ndarray:
-        """The remembered obstacle cells (robot frame); only the confirmed ones unless asked."""
+    def points_robot(self, pose: tuple[float, float, float], confirmed: bool = True,
+                     settled: bool = False) -> np.ndarray:
+        """The remembered obstacle cells (robot frame); only the confirmed ones unless asked,
+        only the settled ones if asked."""
         alive = np.isfinite(self.xy[:, 0])
-        if confirmed:
+        if settled:
+            alive &= self.frames >= self.settled_frames
+        elif confirmed:
             alive &= self.frames >= self.min_frames
         return to_robot(self.xy[alive], pose)
 

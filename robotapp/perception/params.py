@@ -74,6 +74,8 @@ class PerceptionConfig:
     memory_points: int = setting(4000, ge=100, le=100_000, doc="cells of the obstacle memory")
     confirm_cell_m: float = setting(0.15, gt=0, doc="obstacle memory cell; temporal filter: a cell counts when ...")
     confirm_frames: int = setting(2, ge=1, le=10, doc="... this many frames saw a point in its cell")
+    settled_frames: int = setting(8, ge=1, le=1000, doc="... and this many make it settled: a wall, not a person "
+                                  "walking past (only settled cells make the robot back out of a place it is hemmed in)")
     histogram_columns: int = setting(35, ge=7, doc="columns of the safety distribution histogram")
     histogram_span_deg: float = setting(70.0, gt=0, lt=180, doc="angular span of the histogram")
     histogram_depth_bins: int = setting(16, ge=2)

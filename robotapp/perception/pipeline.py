@@ -49,6 +49,7 @@ class Percept:
     free_points: np.ndarray | None = None   # (F,2) robot frame: floor seen free (remembered); None: not measured
     view_vectors: int | None = None     # flow vectors in the middle half of the image (None: not measured)
     view_bearing_rad: np.ndarray | None = None  # bearing of every flow vector (left positive): where the view has texture
+    settled_points: np.ndarray | None = None    # (S,2) robot frame: the memory's settled cells (None: not measured)
 
     @property
     def n_vectors(self) -> int:
@@ -78,7 +79,7 @@ class Perception:
         self.flow_method = self.tracker.name
         self.depth = DepthStage(self.cam, pc)
         self.memory = ObstacleMemory(pc.memory_points, pc.memory_s, pc.memory_in_view_s, pc.confirm_cell_m,
-                                     pc.confirm_frames)
+                                     pc.confirm_frames, pc.settled_frames)
         # where the floor was seen: free space up to there (a bare wall shows no vectors, but
         # it hides the floor behind it)
         self.free = ObstacleMemory(pc.memory_points, pc.free_memory_s, pc.memory_in_view_s, pc.confirm_cell_m, 1)
@@ -122,6 +123,7 @@ class Perception:
             self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]), "all",
                              self._in_view)
             p.free_points = self.free.points_robot(pose)
+            p.settled_points = self.memory.points_robot(pose, settled=True)
             self.last = p
             return p
         fld.tensor = structure_tensor(gray, fld.x1, fld.y1, pc.tensor_half_px)
@@ -159,6 +161,7 @@ class Perception:
         ux1, _ = cam.undistort_px(fld.x1, fld.y1)
         p.view_bearing_rad = np.arctan2(cam.cx - ux1, cam.fx)     # from the camera; its pitch barely changes it
         p.free_points = self.free.points_robot(pose)
+        p.settled_points = self.memory.points_robot(pose, settled=True)
         self.last = p
         return p
 

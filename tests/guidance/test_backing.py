@@ -3,6 +3,7 @@ robot announces, backs up slowly until it can turn, or asks for help; never blin
 import math
 
 import numpy as np
+import pytest
 
 from hal.interfaces import CaneSample
 from robotapp.guidance.core import Guidance
@@ -19,8 +20,9 @@ def corner(side_from_x_m):
     return np.array(ahead + left)
 
 
-def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0)):
-    """Steps guidance with the pose following its own commands; the points in the robot frame."""
+def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0), settled=True):
+    """Steps guidance with the pose following its own commands; the points in the robot frame,
+    all of them settled (seen long enough to stay put) or none."""
     x, y = start_xy
     yaw = 0.0
     log = []
@@ -29,7 +31,9 @@ def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0)):
         c, s = math.cos(yaw), math.sin(yaw)
         d = world_pts - (x, y)
         rel = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-        dec = g.step(k * DT_NS, percept(rel), (x, y, yaw), cane, 0.0)
+        p = percept(rel)
+        p.settled_points = rel if settled else np.zeros((0, 2))
+        dec = g.step(k * DT_NS, p, (x, y, yaw), cane, 0.0)
         log.append((k * DT_NS / 1e9, x, yaw, dec))
         x += dec.v_mps * c * DT_NS / 1e9
         y += dec.v_mps * s * DT_NS / 1e9
@@ -82,6 +86,38 @@ def test_it_does_not_back_into_what_it_remembers_behind():
     assert min(x for _, x, _, _ in log) > -0.03
     assert "boxed in. please pull me back a step" in ear.said
 
+
+# The soak's traps (robot frame, at the pose where it stood): what it remembered beside the
+# body's corners let it swing only 40 degrees, no way in that fan was safe, and it looked left,
+# right, left for ever. Session 4, 430 s: along a bare wall after a bump (the contacts of the
+# front edge and a corner); 623 s: in the hall's north-east corner, facing the north wall.
+HEMMED = {"contacts": np.array([[-0.964, -0.083], [0.421, -0.011], [0.371, -0.098], [0.297, -0.228],
+                                [0.235, -0.336], [0.097, 0.287], [-0.097, -0.287]]),
+          "corner": np.array([[0.424, 0.319], [0.642, -0.135], [0.63, -0.206], [0.111, -0.288]])}
+
+
+@pytest.mark.parametrize("case", sorted(HEMMED))
+def test_looks_hemmed_in_between_walls_back_up_then_walk_on(case):
+    """Twice turned back by the sweep, by what stays put, is boxed in: it backs up."""
+    ear = Ear()
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), HEMMED[case], 20.0)
+    back = [t for t, _, _, d in log if d.v_mps < 0]
+    assert back, "never backed up"
+    said = ear.said
+    assert "boxed in. backing up, step back" in said and "boxed in. please pull me back a step" not in said
+    assert said[:said.index("boxed in. backing up, step back")].count("turning left to look") <= 2
+    walked = [(t, x) for t, x, _, d in log if t > back[-1] and d.v_mps > 0]
+    assert walked and walked[-1][1] - walked[0][1] > 1.0, "did not walk on after backing up"
+
+
+def test_people_passing_beside_it_do_not_hem_it_in():
+    """crossing: the same looks turned back by people walking past (their cells seen a few
+    frames only, none settled) are no reason to back up into the user: it waits and looks."""
+    ear = Ear()
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), HEMMED["contacts"], 20.0, settled=False)
+    assert all(d.v_mps >= 0.0 for _, _, _, d in log)
+    assert not any("boxed in" in text for text in ear.said)
+    assert sum(abs(d.omega_rps) > 0.1 for _, _, _, d in log) > 30, "it stopped looking"
 
 
 def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_round():

@@ -196,6 +196,22 @@ def test_obstacle_memory_needs_two_frames_and_forgets():
     assert len(mem.points_robot(pose, confirmed=False)) == 0
 
 
+def test_a_wall_seen_frame_after_frame_settles_a_person_walking_past_does_not():
+    from robotapp.perception.maps import ObstacleMemory
+    mem = ObstacleMemory(500, memory_s=5.0, in_view_s=5.0, cell_m=0.15, min_frames=2, settled_frames=8)
+    pose = (0.0, 0.0, 0.0)
+    for k in range(12):
+        t = k * 33_000_000
+        wall = np.stack([np.full(5, 2.0), np.linspace(-0.5, 0.5, 5)], axis=1)
+        person = np.array([[1.5, -1.0 + 1.2 * k / 30]])             # walks across at 1.2 m/s
+        mem.add(np.concatenate([wall, person]), t)
+    settled = mem.points_robot(pose, settled=True)
+    assert len(settled) == 5 and np.allclose(settled[:, 0], 2.0, atol=0.03)
+    assert len(mem.points_robot(pose)) > 5                          # the person's cells are obstacles still
+    mem.add(np.array([[0.5, 0.3]]), 400_000_000, certain=True)      # a contact is settled at once
+    assert any(np.allclose(p, (0.5, 0.3)) for p in mem.points_robot(pose, settled=True))
+
+
 def test_a_thin_pole_ahead_at_creep_speed_is_seen_in_time_to_stop():
     # the obstacle gate wants a radial flow noise cannot fake; at creep speed the flow of a
     # thin pole in the robot's way (near the FOE) is small, so it is seen late. It must still

@@ -86,6 +86,20 @@ def test_the_cane_switches_follow_the_speed_difference(sim_hal, scenario_file):
     assert 0.2 + 0.9 < gap < 0.25 + 0.9 + 0.12 + 0.05
 
 
+def test_looking_left_and_right_on_the_spot_does_not_walk_the_user_back(sim_hal, scenario_file):
+    """crossing, 21.5 s: the robot stood and turned on the spot to look, left and right, for
+    15 s; the handle's sideways swing was counted as steps back, and the user walked
+    backwards into the wall 2 m behind. Turning on the spot, the user stays where they are."""
+    hal, world, _ = sim_hal(scenario_file({**WALL_AHEAD, "walls": []}))
+    start = world.user_xy
+    for k in range(20):
+        hal.drive.set_velocity(0.0, 0.8 if k % 2 else -0.8)
+        run_for(hal, 0.8)
+    hal.drive.stop()
+    run_for(hal, 1.0)
+    assert math.dist(world.user_xy, start) < 0.1
+
+
 def test_scripted_grip_release_and_speech(sim_hal, scenario_file):
     data = {**WALL_AHEAD, "grip_releases": [{"at_s": 1.0, "duration_s": 1.0}],
             "speech": [{"at_s": 0.5, "text": "Go"}]}
