@@ -181,10 +181,13 @@ class Guidance:
         else:
             choice = self.free.choose(percept, goal_rel, prev_rel, v_meas_mps)
         if choice is not None:
-            # truly blocked; and once blocked, blocked until a way is safe again (hysteresis: a
-            # flickering view must not reset the wait-and-look every other frame)
-            if not choice.safe and (choice.clearance_m < gc.stop_distance_m + gc.creep_room_m
-                                    or self._blocked_since is not None):
+            # truly blocked; and once blocked, blocked until a way is safe again or has
+            # unblock_room_m more room to creep into (hysteresis: a flickering view must not reset
+            # the wait-and-look every other frame; but turning on the spot to look teaches no
+            # depth, so a way free of obstacles with its floor unseen is only learnt by creeping)
+            creep_m = gc.stop_distance_m + gc.creep_room_m
+            if not choice.safe and (choice.clearance_m < creep_m or (
+                    self._blocked_since is not None and choice.clearance_m < creep_m + gc.unblock_room_m)):
                 return self._blocked(now_ns, dt, percept, heading)
             rel, clear, seen = choice.heading_rel_rad, choice.clearance_m, choice.speed_clearance_m
             new_target = wrap_angle(heading + rel)

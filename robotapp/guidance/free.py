@@ -126,7 +126,9 @@ class FreeRoving:
         self.half_width_m = half_width_m
         self.tight_half_width_m = half_width_m if tight_half_width_m is None else min(half_width_m, tight_half_width_m)
         # the floor just beyond the body's edges, as wide as the clearance margin, must be seen free too
-        self.edge_m = None if body_half_width_m is None else (body_half_width_m, body_half_width_m + gc.clearance_margin_m)
+        shift = gc.free_edge_shift_m
+        self.edge_m = None if body_half_width_m is None else (body_half_width_m + shift,
+                                                               body_half_width_m + gc.clearance_margin_m + shift)
         self.front_m = front_m
         self._filtered: np.ndarray | None = None
         self._current: float | None = None      # the avoidance angle chosen last (robot frame)

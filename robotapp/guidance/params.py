@@ -36,12 +36,17 @@ class GuideConfig:
     heading_step_deg: float = setting(2.5, gt=0, le=10, doc="avoidance angles are searched this finely")
     stop_distance_m: float = setting(0.3, gt=0, doc="clearance ahead of the front below which the robot stops")
     creep_room_m: float = setting(0.05, ge=0, doc="room beyond the stop distance the robot still creeps into at min speed")
+    unblock_room_m: float = setting(0.5, ge=0, doc="once blocked, it creeps again where this much more room than that is "
+                                    "free of obstacles (a look on the spot learns no depth: flow needs the robot to move)")
     comfort_decel_mps2: float = setting(0.8, gt=0, doc="braking the speed limit from the floor seen free assumes")
     slow_ttc_s: float = setting(1.5, gt=0, doc="slow so that the time to reach the stop distance is at least this")
     lookahead_m: float = setting(3.0, gt=0, doc="clearance looked for along a heading")
     blind_min_vectors: int = setting(8, ge=0, doc="fewer flow vectors than this in the middle of the view: the way ahead is unseen")
     free_gap_m: float = setting(0.35, gt=0, doc="floor seen free ends at the first stretch this long with no floor seen across the path")
     free_blind_m: float = setting(0.4, ge=0, doc="... counted from this far beyond the front (below the camera's view)")
+    free_edge_shift_m: float = setting(0.075, ge=0, doc="the lanes beside the body's edges lie this much farther out: "
+                                       "a floor memory cell cut by a bare wall's base has its floor points' mean up to "
+                                       "half a cell (perception confirm_cell_m) inside the wall")
     free_lanes: int = setting(3, ge=1, le=9, doc="lanes side by side, each seen free no farther than its farthest floor point")
     look_min_vectors: int = setting(4, ge=1, doc="flow vectors toward a heading that make it seen (texture to learn depth from)")
     free_beyond_m: float = setting(0.3, ge=0, doc="a path counts as clear this far beyond where its floor was last seen")

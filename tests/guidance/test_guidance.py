@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from hal.interfaces import CaneSample
 from hal.settings import DriveSettings
@@ -321,6 +322,42 @@ def test_a_bare_wall_alongside_within_the_margin_is_not_free_floor():
     p2 = percept([])
     p2.free_points = far
     assert g2.free.choose(p2, 0.0, 0.0, 0.6).heading_rel_rad == 0.0
+
+
+@pytest.mark.parametrize("gap_m", [0.02, 0.05, 0.08])
+def test_a_bare_wall_a_few_cm_beyond_the_body_is_not_free_floor_through_the_floor_memory(gap_m):
+    """two-obstacles, 22.3 s: along the office's bare wall, 3 cm beyond the body's edge, the
+    robot drifted into it. The floor is seen right up to the wall's base, but the floor memory
+    keeps the mean of each 15 cm cell's points: a cell the wall cuts has its mean up to half a
+    cell short of the wall, which put floor in the strip beyond the body's edge. Through the
+    real memory, a wall within the clearance margin leaves that strip without floor."""
+    from robotapp.perception.maps import ObstacleMemory
+    wall_y = DRIVE.footprint_width_m / 2 + gap_m
+    memory = ObstacleMemory(4000, 10.0, 10.0, PC.confirm_cell_m, 1)
+    xs, ys = np.meshgrid(np.arange(0.0, 3.0, 0.02), np.arange(-1.0, wall_y, 0.02))
+    for k in range(3):                               # a floor seen frame after frame, up to the wall
+        memory.add(np.stack([xs.ravel() + 0.007 * k, ys.ravel()], axis=1), k)
+    g = Guidance(GC, DRIVE, (320, 240))
+    floor_pts = memory.points_robot((0.0, 0.0, 0.0))
+    assert floor_pts[:, 1].max() < wall_y
+    assert g.free.seen(floor_pts, 0.0) == GC.free_beyond_m
+    assert g.free.seen(floor_pts, math.radians(-10)) > 1.0     # away from the wall it is free
+
+
+def test_once_blocked_it_creeps_into_a_way_free_of_obstacles_whose_floor_it_has_not_seen():
+    """doorway, 17 s: blocked at the corridor's end, it turned on the spot to look up the side
+    corridor. Nothing stood there, but turning teaches no depth, so its floor stayed unseen
+    and the way never became safe: it looked left and right for 13 s. A way with room to
+    creep into (unblock_room_m beyond the creep room) is crept along to learn it."""
+    g = Guidance(GC, DRIVE, (320, 240), Ear())
+    blocked = percept([(0.45, y) for y in np.linspace(-1.0, 1.0, 40)])       # a wall just ahead
+    blocked.free_points = np.zeros((0, 2))
+    d = run(g, blocked, ticks=5, v=0.0)
+    assert d.v_mps == 0.0 and "no safe way" in d.reason
+    open_unseen = percept([])
+    open_unseen.free_points = np.array([(-0.5, y) for y in np.linspace(-0.5, 0.5, 11)])   # floor behind only
+    d = run(g, open_unseen, ticks=10, v=0.0)
+    assert d.v_mps > 0.0 and "no safe way" not in d.reason, d
 
 
 def test_a_held_walk_brakes_at_the_limit_unless_braking_would_hit():
