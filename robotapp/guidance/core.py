@@ -52,6 +52,8 @@ class Guidance:
         self._last_ns: int | None = None
         self._blocked_since: int | None = None
         self._blocked_turned = False
+        self._vetoed_since: int | None = None          # what guidance wanted, the sweep has vetoed since then
+        self._veto_look = False                        # looking because of that veto, until the look is done
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
         self._look_flips = 0                           # looks a settled obstacle turned back, this blocked spell
@@ -96,6 +98,8 @@ class Guidance:
         self._pending = None
         self._blocked_since = None
         self._look_flips = 0
+        self._vetoed_since = None
+        self._veto_look = False
         self.backing.reset()
 
     # ------------------------------------------------------------ helpers
@@ -180,6 +184,14 @@ class Guidance:
                 reason = "corridor: wall ahead"
         else:
             choice = self.free.choose(percept, goal_rel, prev_rel, v_meas_mps)
+        if self._veto_look or (self._vetoed_since is not None
+                               and (now_ns - self._vetoed_since) / 1e9 >= gc.blocked_wait_s):
+            # the way guidance chose needs a turn the body's sweep has vetoed for a while (it
+            # would swing a corner into something), and standing there helps no one: stop and
+            # look, the way the sweep allows (soak-hall, 221 s: it stood for ever wanting a left
+            # turn, with the right turn clear)
+            self._veto_look = True
+            return self._blocked(now_ns, dt, percept, heading)
         if choice is not None:
             # truly blocked; and once blocked, blocked until a way is safe again or has
             # unblock_room_m more room to creep into (hysteresis: a flickering view must not reset
@@ -295,9 +307,13 @@ class Guidance:
                     self._look_side = -math.copysign(1.0, err)
                     self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))
                     omega = -omega
+                    # the user was told the other way: say the way it turns
+                    self._say("turning left to look" if omega > 0 else "turning right to look", PRIORITY_NAVIGATION,
+                              now_ns, "look-flip")
                 return self._out(0.0, omega, dt, "no safe way: turning to look")
             self._blocked_since = now_ns          # turned; wait and look again
             self._blocked_turned = False
+            self._veto_look = False
         return self._out(0.0, 0.0, dt, "no safe way")
 
     @property
@@ -347,6 +363,10 @@ class Guidance:
         v, omega, limited = self.sweep.limit(self._obstacles, v, omega)
         pts, spin = self._obstacles, self.gc.turn_rate_rps
         vetoed = limited and wanted and v == 0.0 and omega == 0.0
+        if not vetoed:
+            self._vetoed_since = None
+        elif self._vetoed_since is None:
+            self._vetoed_since = self._now_ns
         # boxed in: what guidance wants is vetoed and neither turn on the spot is clear
         boxed = self.hemmed_in or (vetoed and self.sweep.hits(pts, 0.0, spin) and self.sweep.hits(pts, 0.0, -spin))
         back = None

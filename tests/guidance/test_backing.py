@@ -120,6 +120,22 @@ def test_people_passing_beside_it_do_not_hem_it_in():
     assert sum(abs(d.omega_rps) > 0.1 for _, _, _, d in log) > 30, "it stopped looking"
 
 
+def test_a_way_the_sweep_vetoes_for_a_while_makes_it_look_the_way_the_sweep_allows(monkeypatch):
+    """soak-hall, 221 s: the safe way lay 27 degrees left, but a left turn swung the body's
+    front corner into a wall and the walk ahead was held too; the right turn was clear. It
+    stood for ever saying "no safe way". A veto that lasts blocked_wait_s is a block: it looks."""
+    from robotapp.guidance.free import Choice
+    pts = np.array([(0.15, 0.26), (0.30, 0.0)])        # beside the front-left corner; just ahead
+    g = Guidance(GC, DRIVE, (320, 240), Ear())
+    assert g.sweep.hits(pts, 0.0, 0.8) and not g.sweep.hits(pts, 0.0, -0.8)
+    monkeypatch.setattr(g.free, "choose", lambda *a: Choice(0.47, 2.0, True, False, None))
+    log = drive(g, pts, 4.0)
+    assert any("turn held" in d.reason for _, _, _, d in log[:10])
+    right = [t for t, _, _, d in log if d.omega_rps < -0.1]
+    assert right and right[0] < 1.0 + GC.blocked_wait_s * 2, "it never looked the way it could turn"
+    assert "turning right to look" in g.interaction.said
+
+
 def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_round():
     """soak-hall, 367 s: the robot walked into a bare wall; on go it turned round on the spot,
     swung its corner into the same wall (a wheel stall), and so on at every go. What it
