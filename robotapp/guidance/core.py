@@ -40,9 +40,10 @@ class Guidance:
         self.limiter = DriveLimiter(gc, drive)
         self.sweep = BodySweep(drive.footprint_length_m, drive.footprint_width_m,
                                getattr(drive, "footprint_offset_m", 0.0), gc.sweep_margin_m, gc.sweep_horizon_s,
-                               math.radians(gc.sweep_min_turn_deg))
+                               math.radians(gc.sweep_min_turn_deg), max_omega_rps=gc.max_omega_rps)
         self.backing = BackingUp(gc)
         self._obstacles = np.zeros((0, 2))             # the newest percept's remembered obstacles, robot frame
+        self._free_points: np.ndarray | None = None    # ... and the floor it remembers seen free
         self._xy = (0.0, 0.0)                          # odometry position of this tick
         self._handle_pushed = False                    # the cane's lower limit switch this tick
         self.mode = gc.mode
@@ -135,6 +136,7 @@ class Guidance:
         self._settled = self._obstacles if settled is None else settled
         self._xy = (pose[0], pose[1])
         self._handle_pushed = bool(getattr(cane, "lower", False))
+        self._free_points = getattr(percept, "free_points", None) if percept is not None else None
         heading = pose[2]
         if self.goal_heading_rad is None:
             self.goal_heading_rad = heading
@@ -357,10 +359,23 @@ class Guidance:
         return balance(filt, float(left_du.mean()) if left_du.size else -1.0,
                        float(right_du.mean()) if right_du.size else 1.0, gc.wall_ttt_s)
 
+    def _limit(self, v: float, omega: float) -> tuple[float, float, bool]:
+        """The body sweep's limit, with its harder turn away taken only toward floor seen free
+        (far enough to stop in, along the heading the turn reaches within the sweep's horizon):
+        a bare wall there has no points the sweep could know. Else: stop, and turn on the spot
+        as wanted if that is clear."""
+        v_new, omega_new, limited = self.sweep.limit(self._obstacles, v, omega)
+        if limited and abs(omega_new) > abs(omega) + 1e-9:
+            end_rel = max(-math.pi / 2, min(math.pi / 2, omega_new * self.sweep.horizon(omega_new)))
+            seen = self.free.seen(self._free_points, end_rel)
+            if seen is None or seen < self.free.safe_clearance_m():
+                return (0.0, omega, True) if not self.sweep.hits(self._obstacles, 0.0, omega) else (0.0, 0.0, True)
+        return v_new, omega_new, limited
+
     def _out(self, v: float, omega: float, dt: float, reason: str) -> Decision:
         # the turn must not swing the body into what the camera saw and no longer sees
         wanted = v != 0.0 or omega != 0.0
-        v, omega, limited = self.sweep.limit(self._obstacles, v, omega)
+        v, omega, limited = self._limit(v, omega)
         pts, spin = self._obstacles, self.gc.turn_rate_rps
         vetoed = limited and wanted and v == 0.0 and omega == 0.0
         if not vetoed:
@@ -397,7 +412,7 @@ class Guidance:
         v_was = self.limiter.v_mps
         v, omega = self.limiter.step(v, omega, dt)
         if self.sweep.hits(self._obstacles, v, omega):      # the ramp still turns: stop the turn now
-            v_new, omega, _ = self.sweep.limit(self._obstacles, v, omega)
+            v_new, omega, _ = self._limit(v, omega)
             if v_new < v:
                 # the walk must stop too: at the braking limit, unless the braking distance
                 # itself sweeps the body into something (then a collision is otherwise certain)

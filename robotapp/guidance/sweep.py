@@ -11,7 +11,7 @@ import numpy as np
 
 class BodySweep:
     def __init__(self, length_m: float, width_m: float, offset_m: float, margin_m: float, horizon_s: float,
-                 min_turn_rad: float = 0.35, steps: int = 8):
+                 min_turn_rad: float = 0.35, steps: int = 8, max_omega_rps: float = math.inf):
         self.half_length_m = length_m / 2
         self.half_width_m = width_m / 2
         self.offset_m = offset_m          # footprint centre ahead of the axle
@@ -19,6 +19,7 @@ class BodySweep:
         self.horizon_s = horizon_s
         self.min_turn_rad = min_turn_rad      # a slow turn is checked this far round: it goes on turning
         self.steps = steps
+        self.max_omega_rps = max_omega_rps    # the drive's turn limit: no fallback turns harder
 
     def _inside(self, points: np.ndarray, x, y, c, s, grow_m: float) -> np.ndarray:
         """Which points the footprint (grown by grow_m) covers at the pose (x, y) with heading
@@ -91,13 +92,19 @@ class BodySweep:
 
     def limit(self, points: np.ndarray, v_mps: float, omega_rps: float) -> tuple[float, float, bool]:
         """The commanded motion if its sweep is clear; else the same motion with less turn
-        (down to none), else none. Returns (v, omega, limited). Every fallback is checked at
-        least as far ahead as the commanded motion was: a shorter look for the straight walk
+        (down to none), else, walking, with more turn the same way (a wall the robot converges
+        on at speed is met by the front corner whatever it does but turn away harder:
+        side-door, 44.3 s), else none. Returns (v, omega, limited). Every fallback is checked
+        at least as far ahead as the commanded motion was: a shorter look for the straight walk
         would favour it, and walk the robot into the wall the turn was avoiding."""
         if not self.hits(points, v_mps, omega_rps):
             return v_mps, omega_rps, False
         horizon = self.horizon(omega_rps)
-        for k in (0.5, 0.25, 0.0):
+        harder: tuple[float, ...] = ()
+        if v_mps > 0.0 and omega_rps != 0.0 and math.isfinite(self.max_omega_rps):
+            top = self.max_omega_rps / abs(omega_rps)
+            harder = tuple(k for k in (2.0, 4.0) if k < top) + ((top,) if top > 1.0 else ())
+        for k in (0.5, 0.25, 0.0) + harder:
             if not self.hits(points, v_mps, omega_rps * k, max(horizon, self.horizon(omega_rps * k))):
                 return v_mps, omega_rps * k, True
         if omega_rps != 0.0 and not self.hits(points, 0.0, omega_rps):

@@ -241,6 +241,32 @@ def test_an_off_centre_gap_is_found_and_passed_slowly():
     assert not any("no safe way" in t for t in ear.said)
 
 
+def test_a_wall_converged_on_at_speed_is_turned_away_from_harder_not_braked_into():
+    """side-door, 44.3 s: at 1.1 m/s, 12 cm from a wall on its right that it converged on at
+    12 degrees, the robot's gentle left turn (and going straight) would still bring the front
+    corner onto the wall; the sweep held it to a stop on the spot it could not reach at its
+    braking limit. Walking on with a harder turn away is clear."""
+    g = Guidance(GC, DRIVE, (320, 240))
+    half, a = DRIVE.footprint_width_m / 2, math.radians(12)
+    xs = np.arange(-1.0, 4.0, 0.05)
+    wall = np.stack([xs, -(half + 0.12) + xs * math.tan(a)], axis=1)
+    assert g.sweep.hits(wall, 1.1, 0.11) and g.sweep.hits(wall, 1.1, 0.0)
+    v, w, limited = g.sweep.limit(wall, 1.1, 0.11)
+    assert limited and v == 1.1 and 0.11 < w <= GC.max_omega_rps and not g.sweep.hits(wall, v, w)
+    v2, w2, _ = g.sweep.limit(wall, 1.1, -0.11)                     # toward the wall: never harder
+    assert not g.sweep.hits(wall, v2, w2) and not (v2 > 0 and w2 < -0.11)
+    # in guidance, the harder turn is taken only toward floor seen free (a bare wall ahead on
+    # that side has no points the sweep could know)
+    for floor_left, harder in ((True, True), (False, False)):
+        g2 = Guidance(GC, DRIVE, (320, 240))
+        g2._obstacles = wall
+        pts = floor(3.0, 0.05, 1.0)
+        g2._free_points = pts if floor_left else pts[pts[:, 1] <= 0.0]      # no floor seen on the left
+        g2.limiter.reset(1.1, 0.11)
+        d = g2._out(1.1, 0.11, 1 / 30, "free")
+        assert (d.omega_rps > 0.11 + 1e-9) == harder, (floor_left, d)
+
+
 def test_a_turn_does_not_swing_the_body_into_what_is_beside_it():
     from robotapp.guidance.sweep import BodySweep
     sweep = BodySweep(DRIVE.footprint_length_m, DRIVE.footprint_width_m, 0.0, GC.sweep_margin_m, GC.sweep_horizon_s,

@@ -81,10 +81,6 @@ def test_people_are_given_room(scenario, tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 5: with the floor beside the body's edges required seen free the room's walls are "
-                          "no longer touched, but the robot is held up at the corridor's corner (blocked, looking "
-                          "the wrong way first): seed 0 reaches the room at 39.2 s of the 40, too close to call",
-                   strict=False)
 def test_doorway_reaches_the_room(tmp_path_factory):
     r = report("doorway", 40, tmp_path_factory)
     assert r["outcome"]["collisions"] == 0
