@@ -58,7 +58,6 @@ class Guidance:
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
         self._look_flips = 0                           # looks a settled obstacle turned back, this blocked spell
-        self._settled = np.zeros((0, 2))               # the remembered obstacles seen long enough to stay put
         self._now_ns = 0
         self._pace_bound = False                       # last tick wanted the full pace (no obstacle, no turn)
         self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
@@ -132,8 +131,6 @@ class Guidance:
         self._last_ns = now_ns
         self._now_ns = now_ns
         self._obstacles = percept.memory_points if percept is not None else np.zeros((0, 2))
-        settled = getattr(percept, "settled_points", None)
-        self._settled = self._obstacles if settled is None else settled
         self._xy = (pose[0], pose[1])
         self._handle_pushed = bool(getattr(cane, "lower", False))
         self._free_points = getattr(percept, "free_points", None) if percept is not None else None
@@ -304,7 +301,7 @@ class Guidance:
                 omega = math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err)
                 if self.sweep.hits(self._obstacles, 0.0, omega) and not self.sweep.hits(self._obstacles, 0.0, -omega):
                     # that way swings the body into something beside it: look the other way
-                    if self.sweep.hits(self._settled, 0.0, omega):
+                    if self.sweep.hits(percept.settled(), 0.0, omega):
                         self._look_flips += 1             # ... something that stays there, not a passer-by
                     self._look_side = -math.copysign(1.0, err)
                     self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))

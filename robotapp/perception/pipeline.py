@@ -49,11 +49,19 @@ class Percept:
     free_points: np.ndarray | None = None   # (F,2) robot frame: floor seen free (remembered); None: not measured
     view_vectors: int | None = None     # flow vectors in the middle half of the image (None: not measured)
     view_bearing_rad: np.ndarray | None = None  # bearing of every flow vector (left positive): where the view has texture
-    settled_points: np.ndarray | None = None    # (S,2) robot frame: the memory's settled cells (None: not measured)
+    settled_points: np.ndarray | None = None    # (S,2) robot frame: the memory's settled cells, once asked for
+    settled_fn: object = None                   # ... made by this on demand (rarely needed: not on every frame)
 
     @property
     def n_vectors(self) -> int:
         return int(self.x.size)
+
+    def settled(self) -> np.ndarray:
+        """The remembered obstacles seen long enough to stay put (walls, contacts; not people
+        walking past). Unmeasured: all of memory_points."""
+        if self.settled_points is None:
+            self.settled_points = self.settled_fn() if self.settled_fn is not None else self.memory_points
+        return self.settled_points
 
     def histogram(self) -> SafetyHistogram:
         if self._hist is None:
@@ -123,7 +131,7 @@ class Perception:
             self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]), "all",
                              self._in_view)
             p.free_points = self.free.points_robot(pose)
-            p.settled_points = self.memory.points_robot(pose, settled=True)
+            p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
             self.last = p
             return p
         fld.tensor = structure_tensor(gray, fld.x1, fld.y1, pc.tensor_half_px)
@@ -161,7 +169,7 @@ class Perception:
         ux1, _ = cam.undistort_px(fld.x1, fld.y1)
         p.view_bearing_rad = np.arctan2(cam.cx - ux1, cam.fx)     # from the camera; its pitch barely changes it
         p.free_points = self.free.points_robot(pose)
-        p.settled_points = self.memory.points_robot(pose, settled=True)
+        p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
         self.last = p
         return p
 
