@@ -306,7 +306,7 @@ class GuideRobot:
             return ZERO
         if self._back_off_pending:
             self._back_off_pending = False
-            self.guidance.back_off()
+            self.guidance.back_off(self.perception.pose_now(self.now_ns)[2])
         d = self.guidance.step(self.now_ns, self.last_percept, self.perception.pose_now(self.now_ns),
                                snap.cane, self.perception.ego.speed_mps)
         # moving people (issue 6): a person on a collision course caps guidance's speed (wait / yield)

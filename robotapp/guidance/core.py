@@ -58,6 +58,8 @@ class Guidance:
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
         self._look_flips = 0                           # looks a settled obstacle turned back, this blocked spell
+        self._walk_heading_rad: float | None = None    # the heading it last walked forward along
+        self._unturn_to: float | None = None           # a back-off waits until it has turned back to this
         self._now_ns = 0
         self._pace_bound = False                       # last tick wanted the full pace (no obstacle, no turn)
         self._pending: tuple[float, int] | None = None  # (target heading, start time) of an announced turn
@@ -87,9 +89,18 @@ class Guidance:
         self._say(f"turning {direction}", PRIORITY_NAVIGATION, now_ns, "turn")
         self._vibrate("turn", now_ns)
 
-    def back_off(self) -> None:
-        """After a contact, on the user's go: announce, back off back_max_m, then guide on."""
-        self.backing.request()
+    def back_off(self, heading_rad: float | None = None) -> None:
+        """After a contact, on the user's go: announce, back off back_max_m, then guide on.
+        If it had turned on the spot since it last walked (a stall while turning to look), it
+        first turns back to the heading it walked along: straight back from there is the way
+        it came, known free; straight back from the turned heading is where it never looked
+        (soak-hall, 591 s: it backed into the bare wall behind it, and its rear contacts then
+        kept it from backing at all)."""
+        walk = self._walk_heading_rad
+        if heading_rad is not None and walk is not None and abs(wrap_angle(walk - heading_rad)) > math.radians(10):
+            self._unturn_to = walk
+        else:
+            self.backing.request()
 
     def hold(self) -> None:
         """Not guiding: the drive is stopped by the robot; start again from rest."""
@@ -100,6 +111,7 @@ class Guidance:
         self._look_flips = 0
         self._vetoed_since = None
         self._veto_look = False
+        self._unturn_to = None
         self.backing.reset()
 
     # ------------------------------------------------------------ helpers
@@ -135,6 +147,8 @@ class Guidance:
         self._handle_pushed = bool(getattr(cane, "lower", False))
         self._free_points = getattr(percept, "free_points", None) if percept is not None else None
         heading = pose[2]
+        if v_meas_mps > gc.min_speed_mps * 0.75:
+            self._walk_heading_rad = heading
         if self.goal_heading_rad is None:
             self.goal_heading_rad = heading
         if self.target_heading_rad is None:
@@ -152,6 +166,13 @@ class Guidance:
             return self._out(0.0, 0.0, dt, "no grip")
         if percept is None:
             return self._out(0.0, 0.0, dt, "waiting for vision")
+        if self._unturn_to is not None:
+            err = wrap_angle(self._unturn_to - heading)
+            omega = math.copysign(min(gc.turn_rate_rps, gc.heading_gain_per_s * abs(err)), err)
+            if abs(err) > math.radians(5) and not self.sweep.hits(self._obstacles, 0.0, omega):
+                return self._out(0.0, omega, dt, "turning back before backing off")
+            self._unturn_to = None                # turned back (or that turn is not clear): back off now
+            self.backing.request()
         goal_rel = wrap_angle(self.goal_heading_rad - heading)
         if self._spin:
             if abs(goal_rel) < math.radians(12):

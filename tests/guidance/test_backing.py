@@ -136,6 +136,39 @@ def test_a_way_the_sweep_vetoes_for_a_while_makes_it_look_the_way_the_sweep_allo
     assert "turning right to look" in g.interaction.said
 
 
+def test_after_a_stall_while_turning_on_the_spot_it_turns_back_then_backs_the_way_it_came():
+    """soak-hall, 591 s: in a corner it had walked into heading north, it turned on the spot
+    to look, stalled a corner on the wall, and on go backed straight back from the turned
+    heading, into the bare wall behind it that it had never seen. The way it walked in is
+    known free: it turns back to that heading first, then backs off."""
+    g = Guidance(GC, DRIVE, (320, 240), Ear())
+    cane = CaneSample(0, 0, False, False, True)
+    empty = percept([])
+    t = 0
+    for _ in range(10):                                  # walking in along heading 0
+        g.step(t, empty, (0.0, 0.0, 0.0), cane, 0.5)
+        t += DT_NS
+    yaw = math.radians(50)                               # ... then turned 50 degrees on the spot and stalled
+    g.hold()                                             # the fault stopped it
+    g.back_off(yaw)
+    x = y = 0.0
+    log, xy = [], []
+    for _ in range(int(8e9 / DT_NS)):
+        d = g.step(t, empty, (x, y, yaw), cane, abs(log[-1].v_mps) if log else 0.0)
+        log.append(d)
+        xy.append((x, y))
+        x += d.v_mps * math.cos(yaw) * DT_NS / 1e9
+        y += d.v_mps * math.sin(yaw) * DT_NS / 1e9
+        yaw += d.omega_rps * DT_NS / 1e9
+        t += DT_NS
+    first_back = next(i for i, d in enumerate(log) if d.v_mps < 0)
+    assert all(d.omega_rps <= 0.0 and d.v_mps == 0.0 for d in log[:first_back])   # turned back right first
+    assert any(d.omega_rps < -0.1 for d in log[:first_back])
+    bx, by = min(xy)                                      # backed off along heading ~0: the way it came
+    assert bx <= -(GC.back_max_m - 0.02) and abs(by) < 0.1, (bx, by)
+    assert "backing up, step back" in g.interaction.said
+
+
 def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_round():
     """soak-hall, 367 s: the robot walked into a bare wall; on go it turned round on the spot,
     swung its corner into the same wall (a wheel stall), and so on at every go. What it
