@@ -99,6 +99,8 @@ class Guidance:
         walk = self._walk_heading_rad
         if heading_rad is not None and walk is not None and abs(wrap_angle(walk - heading_rad)) > math.radians(10):
             self._unturn_to = walk
+            self._say("turning back, then backing up", PRIORITY_SAFETY, self._now_ns, "unturn")   # before it turns
+            self._vibrate("turn", self._now_ns)
         else:
             self.backing.request()
 

@@ -166,7 +166,9 @@ def test_after_a_stall_while_turning_on_the_spot_it_turns_back_then_backs_the_wa
     assert any(d.omega_rps < -0.1 for d in log[:first_back])
     bx, by = min(xy)                                      # backed off along heading ~0: the way it came
     assert bx <= -(GC.back_max_m - 0.02) and abs(by) < 0.1, (bx, by)
-    assert "backing up, step back" in g.interaction.said
+    said = g.interaction.said
+    assert said.index("turning back, then backing up") < said.index("backing up, step back")
+    assert "turn" in g.interaction.buzz
 
 
 def test_after_a_bump_the_contact_is_remembered_and_go_backs_off_before_turning_round():
