@@ -304,11 +304,11 @@ class GuideRobot:
         if self.mode != Mode.GUIDING:
             self.guidance.hold()
             return ZERO
+        pose = self.perception.pose_now(self.now_ns)
         if self._back_off_pending:
             self._back_off_pending = False
-            self.guidance.back_off(self.perception.pose_now(self.now_ns)[2])
-        d = self.guidance.step(self.now_ns, self.last_percept, self.perception.pose_now(self.now_ns),
-                               snap.cane, self.perception.ego.speed_mps)
+            self.guidance.back_off(pose[2])
+        d = self.guidance.step(self.now_ns, self.last_percept, pose, snap.cane, self.perception.ego.speed_mps)
         # moving people (issue 6): a person on a collision course caps guidance's speed (wait / yield)
         y = self.yielding.apply(self.now_ns, self.moving.tracks, d.v_mps, d.omega_rps)
         if y.yielding:

@@ -89,7 +89,7 @@ class Guidance:
         self._say(f"turning {direction}", PRIORITY_NAVIGATION, now_ns, "turn")
         self._vibrate("turn", now_ns)
 
-    def back_off(self, heading_rad: float | None = None) -> None:
+    def back_off(self, heading_rad: float) -> None:
         """After a contact, on the user's go: announce, back off back_max_m, then guide on.
         If it had turned on the spot since it last walked (a stall while turning to look), it
         first turns back to the heading it walked along: straight back from there is the way
@@ -97,7 +97,7 @@ class Guidance:
         (soak-hall, 591 s: it backed into the bare wall behind it, and its rear contacts then
         kept it from backing at all)."""
         walk = self._walk_heading_rad
-        if heading_rad is not None and walk is not None and abs(wrap_angle(walk - heading_rad)) > math.radians(10):
+        if walk is not None and abs(wrap_angle(walk - heading_rad)) > math.radians(10):
             self._unturn_to = walk
             self._say("turning back, then backing up", PRIORITY_SAFETY, self._now_ns, "unturn")   # before it turns
             self._vibrate("turn", self._now_ns)
