@@ -46,6 +46,7 @@ driving forward moves the floor towards the image bottom.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -68,7 +69,6 @@ class GroundSpeedConfig:
     border_px: int = setting(12, ge=0, doc="features this close to the image edge are not used")
     blur_sigma_px: float = setting(1.3, ge=0, le=5, doc="Gaussian pre-blur; damps the bias of bilinear interpolation on pixel-scale grain")
     min_image_std: float = setting(2.0, ge=0, doc="a frame flatter than this (grey levels) is not measured")
-    fb_max_px: float = setting(0.3, gt=0, doc="forward-backward tracking error that rejects a point")
     gate_min_px: float = setting(0.05, gt=0, doc="smallest outlier gate, in image pixels")
     ransac_px: float = setting(0.3, gt=0, doc="consensus threshold of the first outlier gate, image px")
     max_residual_px: float = setting(0.5, gt=0, doc="inliers spread wider than this about the fit: no measurement")
@@ -331,7 +331,6 @@ class GroundSpeedEstimator:
             raise ValueError(f"role must be 'ground' or 'forward', got {role!r}")
         cfg = config or GroundSpeedConfig()
         if window_px is not None or n_windows is not None:
-            import dataclasses
             cfg = dataclasses.replace(cfg, window_px=window_px or cfg.window_px,
                                       n_windows=n_windows or cfg.n_windows)
         self.config = cfg
@@ -565,14 +564,13 @@ class GroundSpeedEstimator:
         if self._key_pts is None or len(self._key_pts) < cfg.min_features:
             return None
         win = (cfg.window_px, cfg.window_px)
-        pyr = img
         guess = self._predict(t_ns)
         flags = 0
         if guess is not None:
             flags = cv2.OPTFLOW_USE_INITIAL_FLOW
         else:
             guess = self._key_pts.copy()
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(self._key_img, pyr, self._key_pts, guess.copy(),
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(self._key_img, img, self._key_pts, guess.copy(),
                                              winSize=win, maxLevel=cfg.pyramid_levels,
                                              criteria=self._lk_criteria, flags=flags)
         h, w = img.shape
@@ -581,19 +579,10 @@ class GroundSpeedEstimator:
         ok = (st.ravel() == 1) & (p1f[:, 0] >= m) & (p1f[:, 0] < w - m) & (p1f[:, 1] >= m) & (p1f[:, 1] < h - m)
         if ok.sum() < cfg.min_features:
             return None
-        # Forward-backward check: a point that does not track back to where it started is
-        # occluded, left the view, or locked onto the wrong texture. LK tracks each point on
-        # its own, so only the points still in play are tracked back.
-        sel = np.flatnonzero(ok)
-        key_sel = self._key_pts[sel]
-        p0b, stb, _ = cv2.calcOpticalFlowPyrLK(pyr, self._key_img, p1[sel], key_sel.copy(),
-                                               winSize=win, maxLevel=cfg.pyramid_levels,
-                                               criteria=self._lk_criteria,
-                                               flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-        fb = np.linalg.norm(p0b.reshape(-1, 2) - key_sel.reshape(-1, 2), axis=1)
-        ok[sel] = (stb.ravel() == 1) & (fb < cfg.fb_max_px)
-        if ok.sum() < cfg.min_features:
-            return None
+        # No forward-backward check: a point occluded, off the floor or locked onto the wrong
+        # texture does not move with the floor, and the consensus gate below drops it. The
+        # check cost a second LK pass (a third of this estimator's time at walking speed) and
+        # changed neither terrain grid's error.
         g1, down = self.geometry.to_floor(p1f[ok])
         idx = np.flatnonzero(ok)[down]
         g1 = g1[down]
