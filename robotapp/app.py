@@ -67,6 +67,7 @@ class App:
         finally:
             self._call(self.on_stopping, reason)
             self.robot.safe_stop()
+            self.robot.close()
             if close_hal:
                 for exc in self.hal.close():
                     log.error("closing a device failed: %s", exc)

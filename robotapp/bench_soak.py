@@ -2,9 +2,10 @@
 
 The robot guides in `soak-hall` (free roving around pillars for as long as the benchmark
 runs) on the sim board's virtual clock. Every `--sample-s` simulated seconds it samples the
-process's resident memory and the tick durations of the window since the last sample. It
-reports the memory growth after the warm-up and the ratio of the last window's median tick
-to the first window's after warm-up (1.0: no growth), both measured in this one process.
+resident memory of the process and of its children (the perception workers and their fork
+server, robotapp/perception/worker.py) and the tick durations of the window since the last
+sample. It reports the growth of that memory after the warm-up and the ratio of the last
+window's median tick to the first window's after warm-up (1.0: no growth).
 
 What is measured is the robot plus the sim's scorecard (whose accumulators are bounded, see
 robotapp/simrun.py). The simulator's own per-tick records, which only draw trajectory.png
@@ -38,10 +39,51 @@ WORLD_RECORDS = ("log_robot", "log_user", "log_people", "haptic_levels")
 DEVICE_RECORDS = (("drive", "commands"), ("haptic", "levels"))
 
 
-def rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        pages = int(f.read().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+def _rss_pages(pid: str) -> int:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):     # it ended meanwhile
+        return 0
+
+
+def _descendants(pid: str) -> list[str]:
+    """Every process below pid (the perception workers are children of the fork server)."""
+    out = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                kids = f.read().split()
+        except OSError:
+            continue
+        for kid in kids:
+            out += [kid] + _descendants(kid)
+    return out
+
+
+def _cpu_s(pid: str) -> float:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")    # utime + stime
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def children_cpu_s() -> float:
+    """CPU time of the child processes that are alive now (the workers live for the run)."""
+    return sum(_cpu_s(k) for k in _descendants(str(os.getpid())))
+
+
+def rss_mb() -> tuple[float, float]:
+    """Resident memory of this process and of its child processes (the robot's perception
+    workers and their fork server), MB."""
+    page = os.sysconf("SC_PAGE_SIZE") / 2**20
+    return _rss_pages("self") * page, sum(_rss_pages(k) for k in _descendants(str(os.getpid()))) * page
 
 
 def bound_sim_records(run: SimRun, keep: int = SIM_RECORDS_KEPT) -> list[str]:
@@ -87,7 +129,7 @@ def main(argv: list[str]) -> int:
     samples: list[dict] = []
     # process CPU time per tick besides the loop's wall-clock tick time: on a shared machine
     # the wall figure moves with the other processes' load, the CPU figure much less
-    state = {"next_s": args.sample_s, "ticks": 0, "cpu_s": time.process_time()}
+    state = {"next_s": args.sample_s, "ticks": 0, "cpu_s": time.process_time(), "kids_cpu_s": children_cpu_s()}
 
     def sample(robot) -> None:
         t_s = run.world.t_s
@@ -97,10 +139,15 @@ def main(argv: list[str]) -> int:
         loop = run.app.loop
         n_ticks = loop.ticks - state["ticks"]
         window = loop.tick_ms.last(n_ticks)
-        cpu_s = time.process_time()
+        cpu_s, kids_cpu_s = time.process_time(), children_cpu_s()
         cpu_ms = (cpu_s - state["cpu_s"]) * 1e3 / n_ticks if n_ticks else None
-        state["ticks"], state["cpu_s"] = loop.ticks, cpu_s
-        samples.append({"t_min": round(t_s / 60, 2), "rss_mb": round(rss_mb(), 2),
+        kids_ms = (kids_cpu_s - state["kids_cpu_s"]) * 1e3 / n_ticks if n_ticks else None
+        state["ticks"], state["cpu_s"], state["kids_cpu_s"] = loop.ticks, cpu_s, kids_cpu_s
+        own_mb, kids_mb = rss_mb()
+        # the robot's memory is its process's and its workers': the growth limit is on the sum
+        samples.append({"t_min": round(t_s / 60, 2), "rss_mb": round(own_mb + kids_mb, 2),
+                        "rss_children_mb": round(kids_mb, 2),
+                        "children_cpu_ms_per_tick": round(kids_ms, 3) if kids_ms is not None else None,
                         "tick_ms_p50": round(float(np.median(window)), 3) if len(window) else None,
                         "tick_ms_p99": round(float(np.percentile(window, 99)), 3) if len(window) else None,
                         "cpu_ms_per_tick": round(cpu_ms, 3) if cpu_ms is not None else None,
@@ -108,8 +155,8 @@ def main(argv: list[str]) -> int:
                         "distance_m": round(run.world.distance_m, 1), "mode": robot.mode.value,
                         "collisions": len(run.world.collisions)})
         s = samples[-1]
-        print(f"{s['t_min']:7.1f} min  rss {s['rss_mb']:8.2f} MB  tick p50 {s['tick_ms_p50']:6.2f} ms  "
-              f"p99 {s['tick_ms_p99']:6.2f} ms  cpu/tick {s['cpu_ms_per_tick']:6.2f} ms  overruns {s['overruns']}  collisions {s['collisions']}  walked {s['distance_m']:7.1f} m", flush=True)
+        print(f"{s['t_min']:7.1f} min  rss {s['rss_mb']:8.2f} MB (workers {s['rss_children_mb']:.1f})  tick p50 {s['tick_ms_p50']:6.2f} ms  "
+              f"p99 {s['tick_ms_p99']:6.2f} ms  cpu/tick {s['cpu_ms_per_tick']:6.2f} ms (workers {s['children_cpu_ms_per_tick'] or 0:.2f})  overruns {s['overruns']}  collisions {s['collisions']}  walked {s['distance_m']:7.1f} m", flush=True)
 
     regos: list[float] = []
     guided = {"since_s": 0.0}

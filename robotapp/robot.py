@@ -19,7 +19,8 @@ from robotapp.guidance.core import Guidance
 from robotapp.guidance.yielding import YieldParams, YieldPolicy
 from robotapp.interaction.core import Interaction
 from robotapp.perception.moving_stage import MovingStage
-from robotapp.perception.ground_speed import GroundSpeed, GroundSpeedEstimator
+from robotapp.perception.ground_speed import GroundSpeed
+from robotapp.perception.ground_speed_stage import GroundSpeedStage
 from robotapp.perception.pipeline import Perception
 from robotapp.safety import Assessment, MotionState, Supervisor, Verdict
 from robotapp.snapshot import Snapshot
@@ -79,8 +80,10 @@ class GuideRobot:
         self.last_snapshot: Snapshot | None = None
         self.command_errors: dict[str, DeviceError] = {}     # role -> error raised by a command
         ground_cam = config.settings("ground_camera")
-        self.ground_speed_estimator = (GroundSpeedEstimator(ground_cam, role="ground") if ground_cam is not None
-                                       else GroundSpeedEstimator(config.settings("camera"), role="forward"))
+        pc = config.perception
+        self.ground_speed_stage = GroundSpeedStage(*((ground_cam, "ground") if ground_cam is not None
+                                                     else (config.settings("camera"), "forward")),
+                                                   worker=pc.ground_speed_worker, timeout_s=pc.ground_speed_worker_timeout_s)
         self.ground_speed: GroundSpeed | None = None
         self.ticks = 0
         # perception and guidance (issue 5); last_percept is what the sim scores and draws
@@ -133,13 +136,16 @@ class GuideRobot:
         forward view), against the wheels' speed through the same filter, for slip."""
         frame, new = ((snap.ground_frame, snap.new_ground_frame) if self.hal.ground_camera is not None
                       else (snap.frame, snap.new_frame))
-        if not new or frame is None:
+        stage = self.ground_speed_stage
+        if (not new or frame is None) and stage.worker is None:
             return
         enc = snap.encoders
         drive = self.config.settings("drive")
         v_enc = None if enc is None else drive.wheel_radius_m * (enc.left_rps + enc.right_rps) / 2
         yaw = None if snap.gyro is None else snap.gyro.yaw_rate_rps
-        estimate = self.ground_speed_estimator.update(frame, v_enc, yaw)
+        estimate = stage.update(snap.now_ns, frame if new else None, v_enc, yaw)
+        if stage.error is not None:          # its worker failed: ground speed lost, on the next tick
+            self._command_failed(stage.error.device, stage.error)
         if estimate is not None:
             self.ground_speed = estimate
         elif self.ground_speed is not None and (snap.now_ns - self.ground_speed.t_ns) > 500_000_000:
@@ -301,6 +307,8 @@ class GuideRobot:
             self.last_percept = self.perception.process(snap.frame)
             # moving people (issue 6): confirmed tracks of this frame, robot frame (what the sim scores)
             self.last_percept.tracks = self.moving.process(snap.frame, self.perception.ego)
+            if self.moving.error is not None:       # its worker failed: a fault, on the next tick
+                self._command_failed(self.moving.error.device, self.moving.error)
         if self.mode != Mode.GUIDING:
             self.guidance.hold()
             return ZERO
@@ -339,3 +347,8 @@ class GuideRobot:
                 fn()
             except Exception as exc:
                 log.error("safe stop: %s failed: %s", what, exc)
+
+    def close(self) -> None:
+        """The robot's own child processes (the perception workers). After safe_stop."""
+        self.moving.close()
+        self.ground_speed_stage.close()

@@ -98,11 +98,12 @@ class MotionState:
 _ROLE_TEXT = {
     "camera": "camera", "ground_camera": "ground camera", "drive": "wheels", "gyro": "gyro",
     "cane": "handle sensor", "haptic": "vibration motor", "speech_in": "microphone",
-    "speech_out": "speaker", "gps": "GPS", "battery": "battery monitor",
+    "speech_out": "speaker", "gps": "GPS", "battery": "battery monitor", "people_detector": "people detector",
+    "ground_speed": "ground speed",
 }
 # Roles the robot can guide safely without: their loss only degrades. Every other role is
 # needed to guide safely or to talk with the user (a dead microphone cannot hear "stop").
-_SLOW_ON_ERROR = {"ground_camera"}      # ground speed lost: slip can no longer be seen
+_SLOW_ON_ERROR = {"ground_camera", "ground_speed"}   # ground speed lost: slip can no longer be seen
 _NOTICE_ON_ERROR = {"gps", "battery"}   # no position / no charge reading: said, guiding goes on
 
 

@@ -1,5 +1,5 @@
 """Shared pieces of the Linux backends: I2C bus access with errno -> DeviceError mapping,
-newest-wins sample slots for worker threads, reconnect backoff."""
+newest-wins sample slots for worker threads."""
 from __future__ import annotations
 
 import errno
@@ -110,20 +110,3 @@ class Newest:
     def peek(self):
         with self._lock:
             return self._sample, self._error
-
-
-class Backoff:
-    """Reopen delays: first, 2x each failure, capped; reset on success."""
-
-    def __init__(self, first_s: float = 0.2, max_s: float = 5.0):
-        self.first_s = first_s
-        self.max_s = max_s
-        self.next_s = first_s
-
-    def failed(self) -> float:
-        delay = self.next_s
-        self.next_s = min(self.max_s, self.next_s * 2)
-        return delay
-
-    def reset(self) -> None:
-        self.next_s = self.first_s

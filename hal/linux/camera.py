@@ -15,7 +15,8 @@ from typing import Literal
 
 from hal.errors import DeviceBadData, DeviceDisconnected, DeviceError
 from hal.interfaces import CameraInfo, Frame
-from hal.linux._common import Backoff, Newest
+from hal.backoff import Backoff
+from hal.linux._common import Newest
 from hal.schema import setting
 from hal.settings import CameraSettings, camera_info
 

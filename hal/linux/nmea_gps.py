@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 from hal.errors import DeviceBadData, DeviceDisconnected, DeviceTimeout
 from hal.interfaces import GpsFix
-from hal.linux._common import Backoff, Newest
+from hal.backoff import Backoff
+from hal.linux._common import Newest
 from hal.schema import setting
 from hal.settings import GpsSettings
 

@@ -295,14 +295,14 @@ class RecogniserWorker:
 
     def _restart(self) -> bool:
         """New children (backoff between, wall time) until one runs; False when closed."""
-        from hal.linux.speech.decoder_proc import Backoff
+        from hal.backoff import Backoff
         from hal.linux.speech.listen import RESTART_BACKOFF_S
         backoff = Backoff(*RESTART_BACKOFF_S)
         with self._cv:
             self._restarting = True
         while True:
             with self._cv:
-                if self._cv.wait_for(lambda: self._closed, backoff.next_s()):
+                if self._cv.wait_for(lambda: self._closed, backoff.failed()):
                     return False
             try:
                 self._decoder.restart()

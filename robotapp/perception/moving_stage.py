@@ -15,7 +15,11 @@ Per new frame (GuideRobot.decide calls `process`):
   growing covariance for at most `predict_unseen_s` (`unseen`): guidance gives way to where
   the person may be, not only to what the camera sees now;
 - the depth: the right image of a stereo pair when the camera has one (SGBM), else the
-  monocular ground plane with the ground-contact bound (see moving.py).
+  monocular ground plane with the ground-contact bound (see moving.py);
+- with `worker` the detector runs in a child process (worker.py): a run submitted on its
+  frame is taken on the next frame, and its tracks are carried from the run's frame like the
+  tracks between runs. A worker that fails (`error`, for the robot's supervisor) is dropped
+  with what it tracked, and a new one starts after a doubling backoff.
 """
 from __future__ import annotations
 
@@ -26,6 +30,9 @@ import numpy as np
 
 from robotapp.perception.moving import Egomotion, MovingObjectDetector, MovingParams, MovingResult
 from robotapp.perception.tracking import Track
+from robotapp.perception.worker import RestartingWorker, WorkerError
+
+ROLE = "people_detector"           # the role its worker's errors carry (the supervisor's name for it)
 
 __all__ = ["MovingStage", "carry_tracks", "predict_unseen"]
 
@@ -63,13 +70,20 @@ class MovingStage:
 
     def __init__(self, camera_info, camera_settings, params: MovingParams | None = None):
         self.p = params or MovingParams()
-        self.detector = MovingObjectDetector(camera_info, camera_settings, self.p)
-        self.stereo = self.detector.stereo
+        self.detector: MovingObjectDetector | None = None
+        self.worker: RestartingWorker | None = None
+        if self.p.worker and self.p.enabled:
+            self.worker = RestartingWorker(ROLE, MovingObjectDetector, (camera_info, camera_settings, self.p),
+                                           self.p.worker_timeout_s)
+        else:
+            self.detector = MovingObjectDetector(camera_info, camera_settings, self.p)
+        self.stereo = bool(getattr(camera_info, "stereo", False)) and camera_info.baseline_m > 0
         self._last_run: tuple[int, np.ndarray] | None = None     # (t_ns, gray) of the last detector run
         self._last_t_ns: int | None = None
         self._since_run = 0
         self._last_report_ns: dict[int, int] = {}
-        self._confirmed: list[Track] = []                         # at the last run's time
+        self._confirmed: list[Track] = []                         # at _confirmed_t_ns
+        self._confirmed_t_ns: int | None = None
         self.result: MovingResult | None = None                   # the last run's result
         self.seen: list[Track] = []                               # reported: confirmed, at the last frame's time
         self.tracks: list[Track] = []                             # for guidance: seen + unseen (predicted_s > 0)
@@ -81,14 +95,45 @@ class MovingStage:
         self.runs = 0
 
     def reset(self) -> None:
-        self.detector.reset()
+        self._reset_detector()
         self._last_run = None
         self._last_t_ns = None
         self._confirmed = []
+        self._confirmed_t_ns = None
         self.seen = []
         self.tracks = []
         self._lost = {}
         self.unseen = []
+
+    @property
+    def error(self) -> WorkerError | None:
+        """The worker's failure, until a new worker runs (None inline)."""
+        return None if self.worker is None else self.worker.error
+
+    def close(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+
+    def _reset_detector(self) -> None:
+        if self.detector is not None:
+            self.detector.reset()
+        elif self.worker.worker is not None and not self.worker.reset():
+            self._forget()
+
+    def _forget(self) -> None:
+        """The worker failed: what it tracked is gone with it."""
+        self._confirmed, self._confirmed_t_ns = [], None
+        self._last_run = None
+        self.seen, self.tracks, self.unseen, self._lost = [], [], [], {}
+
+    def _accept(self, result: MovingResult, t_ns: int) -> None:
+        p = self.p
+        self.result = result
+        # what is reported: confirmed, not coasting for long, at a walker's speed
+        self._confirmed = [tr for tr in result.confirmed
+                           if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
+                           and tr.range_m <= p.report_max_range_m]
+        self._confirmed_t_ns = t_ns
 
     def _predict_lost(self, t_ns: int, ego, before: list[Track]) -> None:
         """Remember the tracks reported before this frame that are not reported now, and
@@ -113,6 +158,14 @@ class MovingStage:
         self.unseen = out
         self.tracks = self.seen + out
 
+    def _carried(self, t_ns: int, ego) -> list[Track]:
+        """The confirmed tracks, carried from their run's time to t_ns."""
+        if self._confirmed_t_ns is None:
+            return []
+        t0 = self._confirmed_t_ns
+        dx, dy, dyaw = ego.motion_between(t0, t_ns)
+        return carry_tracks(self._confirmed, max((t_ns - t0) / 1e9, 1e-6), dx, dy, dyaw)
+
     def process(self, frame, ego) -> list[Track]:
         """frame: hal Frame; ego: perception's Egomotion (motion_between(t0_ns, t1_ns))."""
         p = self.p
@@ -120,35 +173,48 @@ class MovingStage:
         if not p.enabled:
             return []
         t = frame.t_ns
+        if self.worker is not None:
+            if not self.worker.poll(t):        # failed, and no new one yet: nothing is known
+                self._forget()
+                return self.seen
+            if self.worker.pending:            # the run of the frame before
+                ok, result = self.worker.take()
+                if not ok:
+                    self._forget()
+                    return self.seen
+                self._accept(result, self._last_run[0])
         if self._last_t_ns is not None and (t - self._last_t_ns) / 1e9 > p.max_gap_s:
             self.reset()
         self._last_t_ns = t
         if self._last_run is None:
             self._last_run = (t, frame.gray)
             self._since_run = 0
-            self.detector.reset()
+            self._reset_detector()
             self.seen, self.tracks = [], []
             return self.seen
         self._since_run += 1
         t0, gray0 = self._last_run
-        dx, dy, dyaw = ego.motion_between(t0, t)
-        dt = max((t - t0) / 1e9, 1e-6)
         before = self.seen
         if self._since_run < p.run_every:
-            self.seen = carry_tracks(self._confirmed, dt, dx, dy, dyaw)
+            self.seen = self._carried(t, ego)
             self._predict_lost(t, ego, before)
             return self.seen
+        dx, dy, dyaw = ego.motion_between(t0, t)
+        dt = max((t - t0) / 1e9, 1e-6)
         v = math.copysign(math.hypot(dx, dy), dx) / dt
         right = frame.right_gray if self.stereo else None
-        self.result = self.detector.update(gray0, frame.gray, Egomotion(v, dyaw / dt, dt), right_gray=right)
+        ego_run = Egomotion(v, dyaw / dt, dt)
         self._last_run = (t, frame.gray)
         self._since_run = 0
         self.ran = True
         self.runs += 1
-        # what is reported: confirmed, not coasting for long, at a walker's speed
-        self._confirmed = [tr for tr in self.result.confirmed
-                           if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
-                           and tr.range_m <= p.report_max_range_m]
-        self.seen = list(self._confirmed)
+        if self.worker is not None:
+            if not self.worker.submit(gray0, frame.gray, ego_run, right_gray=right):
+                self._forget()
+                return self.seen
+            self.seen = self._carried(t, ego)
+        else:
+            self._accept(self.detector.update(gray0, frame.gray, ego_run, right_gray=right), t)
+            self.seen = list(self._confirmed)
         self._predict_lost(t, ego, before)
         return self.seen

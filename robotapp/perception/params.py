@@ -85,6 +85,10 @@ class PerceptionConfig:
     om_margin_deg: float = setting(2.0, ge=0, doc="obstacle map: each point widens to +- this")
     om_unknown: float = setting(0.5, ge=0, le=1, doc="obstacle map value where nothing is known")
     om_bin_deg: float = setting(1.0, gt=0)
+    ground_speed_worker: bool = setting(False, doc="ground speed (seed 003) in a child process, on another core "
+                                        "(worker.py): its estimate of a frame comes on the next tick")
+    ground_speed_worker_timeout_s: float = setting(1.0, gt=0, doc="a ground-speed call not answered this long is "
+                                                   "a fault of ground speed (it only slows the robot)")
     # moving objects (seed 004; [perception.moving] of a board file)
     moving: MovingParams = field(default_factory=MovingParams)
 

@@ -15,7 +15,8 @@ import pytest
 from hal.board import BuildContext
 from hal.clocks import MonotonicClock
 from hal.errors import DeviceError, DeviceTimeout
-from hal.linux.speech.decoder_proc import Backoff, DecoderProcess
+from hal.backoff import Backoff
+from hal.linux.speech.decoder_proc import DecoderProcess
 from tests.interaction.waiting import wait_until
 
 PHRASES = ("stop", "turn left", "battery", "where am i")
@@ -106,9 +107,9 @@ def test_a_child_that_does_not_start_is_a_device_error(tmp_path, body, match):
 
 def test_backoff_doubles_to_its_limit_and_resets():
     b = Backoff(0.5, 3.0)
-    assert [b.next_s() for _ in range(5)] == [0.5, 1.0, 2.0, 3.0, 3.0]
+    assert [b.failed() for _ in range(5)] == [0.5, 1.0, 2.0, 3.0, 3.0]
     b.reset()
-    assert b.next_s() == 0.5
+    assert b.failed() == 0.5
 
 
 # ----------------------------------------------------------- through the backend (poll)

@@ -202,19 +202,3 @@ def _message(body: bytes) -> dict:
         return got if isinstance(got, dict) else {"message": repr(got)}
     except ValueError:
         return {"message": repr(body[:200])}
-
-
-class Backoff:
-    """Restart delays: doubling from first_s to max_s; reset() after a healthy stretch."""
-
-    def __init__(self, first_s: float = 0.5, max_s: float = 8.0):
-        self.first_s, self.max_s = first_s, max_s
-        self._next_s = first_s
-
-    def next_s(self) -> float:
-        d = self._next_s
-        self._next_s = min(self.max_s, self._next_s * 2)
-        return d
-
-    def reset(self) -> None:
-        self._next_s = self.first_s

@@ -37,7 +37,8 @@ from dataclasses import dataclass
 
 from hal.errors import DeviceDisconnected, DeviceError
 from hal.interfaces import Utterance
-from hal.linux.speech.decoder_proc import HANG_TIMEOUT_S, START_TIMEOUT_S, Backoff, DecoderProcess
+from hal.backoff import Backoff
+from hal.linux.speech.decoder_proc import HANG_TIMEOUT_S, START_TIMEOUT_S, DecoderProcess
 from hal.linux.speech.recognizer import SAMPLE_RATE_HZ, RecognizerTuning, StreamSegmenter
 from hal.schema import setting
 from hal.settings import SpeechInSettings
@@ -248,7 +249,7 @@ class PocketsphinxSpeechIn:
     def _restart(self, backoff: Backoff) -> None:
         """Start new children until one runs (or close), waiting backoff delays between."""
         while True:
-            delay_s = backoff.next_s()
+            delay_s = backoff.failed()
             with self._lock:
                 if self._closed or self._wake.wait_for(lambda: self._closed, delay_s):
                     return
