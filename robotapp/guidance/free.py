@@ -32,6 +32,18 @@ def seen_free_many_m(free_points: np.ndarray, headings_rad: np.ndarray, half_wid
     if len(free_points) == 0 or headings.size == 0:
         return np.zeros(headings.shape)
     h = headings.ravel()
+    if h.size > 4:
+        # a point that no heading has ahead of the front changes none of the answers below:
+        # drop those first (half the floor memory lies behind or beside the robot). The most
+        # a point lies ahead over headings in [lo, hi] is r cos(its bearing's distance from
+        # that interval); a margin keeps any point the exact arithmetic might put ahead
+        lo, hi = float(h.min()), float(h.max())
+        bearing = np.arctan2(free_points[:, 1], free_points[:, 0])
+        off = np.abs(bearing - np.clip(bearing, lo, hi))
+        most = np.where(off < math.pi / 2, np.hypot(free_points[:, 0], free_points[:, 1]) * np.cos(off), 0.0)
+        free_points = free_points[most - front_m > -1e-6]
+        if len(free_points) == 0:
+            return np.zeros(headings.shape)
     # math.cos, not np.cos: numpy's SIMD cos may differ from it in the last bit
     c = np.array([math.cos(a) for a in h])[:, None]
     s = np.array([math.sin(a) for a in h])[:, None]

@@ -421,3 +421,19 @@ def test_floor_seen_free_of_many_headings_is_each_heading_alone():
     right = headings < np.radians(-10)
     assert many[right].max() < 1.5                       # the unseen band ends the floor seen free on the right
     assert seen_free_many_m(np.zeros((0, 2)), headings, 0.3, 0.25).tolist() == [0.0] * headings.size
+
+
+@pytest.mark.parametrize("span_deg", [(-30.0, 30.0), (10.0, 80.0), (-90.0, -60.0)])
+def test_floor_behind_every_heading_changes_nothing(span_deg):
+    # the floor memory lies all round the robot; what no heading has ahead is dropped before the
+    # headings are scored (free.py), and each heading's answer stays that of the heading alone
+    from robotapp.guidance.free import seen_free_many_m
+    rng = np.random.default_rng(11)
+    floor = rng.uniform((-3.0, -3.0), (3.0, 3.0), (600, 2))
+    floor = floor[np.hypot(floor[:, 0] - 1.5, floor[:, 1]) > 0.4]       # a hole: a gap to find
+    headings = np.radians(np.arange(span_deg[0], span_deg[1] + 0.1, 2.5))
+    args = (0.3, 0.25, 0.35, 0.4, 3, (0.25, 0.3))
+    many = seen_free_many_m(floor, headings, *args)
+    alone = [seen_free_many_m(floor, np.array([h]), *args)[0] for h in headings]
+    assert np.array_equal(many, alone)
+    assert len(set(many.round(3))) > 2
