@@ -98,7 +98,7 @@ class MovingParams:
     scale: float = setting(0.5, gt=0.1, le=1.0, doc="work on images resized by this factor (cost)")
     frame_stride: int = setting(3, ge=1, le=10, doc="flow between a frame and the one this many runs before (parallax)")
     run_every: int = setting(2, ge=1, le=10, doc="run the detector on every n-th frame; tracks are carried between (cost)")
-    worker: bool = setting(False, doc="run the detector in a child process, on another core (moving_worker.py): its tracks come one frame later")
+    worker: bool = setting(False, doc="run the detector in a child process, on another core (worker.py): its tracks come one frame later")
     worker_timeout_s: float = setting(1.0, gt=0, doc="worker: a run not answered this long after the frame it was due is a fault of the people detector")
     max_gap_s: float = setting(0.5, gt=0, doc="a longer gap between frames resets the detector and its tracks")
     report_max_misses: int = setting(3, ge=0, doc="a confirmed track coasting longer than this many runs is not reported")
