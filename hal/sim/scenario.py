@@ -114,6 +114,11 @@ class Person:
     start_s: float = setting(0.0, ge=0)
     radius_m: float = setting(0.22, gt=0.05, lt=1)
     height_m: float = setting(1.75, gt=0.3, lt=2.5)
+    # asked "pull me back a step", the user steps back pull_m, holding the handle out (the
+    # upper switch) until the robot has followed that far, or gives up after pull_max_s
+    pull_m: float = setting(0.3, ge=0, lt=2, doc="how far the user pulls the robot back when asked (0: never)")
+    pull_speed_mps: float = setting(0.2, gt=0, lt=1)
+    pull_max_s: float = setting(5.0, gt=0)
     texture: Texture = setting("cloth")
     loop: bool = setting(False, doc="walk the waypoints again and again")
     hidden_outside: bool = setting(False, doc="exist only while walking (appear at start, vanish at the end)")
@@ -139,6 +144,11 @@ class Intruders:
     stand_s: tuple[float, float] = setting((1.0, 3.0), ge=0, doc="time they stand in front")
     radius_m: float = setting(0.22, gt=0.05, lt=1)
     height_m: float = setting(1.75, gt=0.3, lt=2.5)
+    # asked "pull me back a step", the user steps back pull_m, holding the handle out (the
+    # upper switch) until the robot has followed that far, or gives up after pull_max_s
+    pull_m: float = setting(0.3, ge=0, lt=2, doc="how far the user pulls the robot back when asked (0: never)")
+    pull_speed_mps: float = setting(0.2, gt=0, lt=1)
+    pull_max_s: float = setting(5.0, gt=0)
     texture: Texture = setting("cloth")
 
 
@@ -159,6 +169,11 @@ class User:
     response_s: float = setting(0.7, gt=0, doc="time constant of the user's speed")
     radius_m: float = setting(0.22, gt=0.05, lt=1)
     height_m: float = setting(1.75, gt=0.3, lt=2.5)
+    # asked "pull me back a step", the user steps back pull_m, holding the handle out (the
+    # upper switch) until the robot has followed that far, or gives up after pull_max_s
+    pull_m: float = setting(0.3, ge=0, lt=2, doc="how far the user pulls the robot back when asked (0: never)")
+    pull_speed_mps: float = setting(0.2, gt=0, lt=1)
+    pull_max_s: float = setting(5.0, gt=0)
 
     def __post_init__(self):
         if not self.extension_min_m < self.extension_max_m:

@@ -416,6 +416,25 @@ class World:
         self.user_grip = True
         self._catching_up = False
         self.user_xy = self._path_point(self.s_user)
+        self._heard = 0                     # the robot's messages the user has heard (self.spoken)
+        self._pull: tuple[float, float] | None = None    # (s_user, t_s) where a pull for help began
+        self._pulled = False                # a pull ended while the robot still backs
+
+    def _hear_request_for_help(self, grip: bool) -> None:
+        """Asked to pull the robot back a step, the user does: they step back pull_m along
+        the way they came, until the robot has followed that far (or pull_max_s passed)."""
+        u = self.sc.user
+        while self._heard < len(self.spoken):
+            text = self.spoken[self._heard][1]
+            self._heard += 1
+            if "pull me back" in text and grip and u.pull_m > 0 and self._pull is None:
+                self._pull = (self.s_user, self.t_s)
+                self.event("user-pull", pull_m=u.pull_m)
+        if self._pull is not None:
+            s0, t0 = self._pull
+            if not grip or s0 - self.s_user >= u.pull_m or self.t_s - t0 >= u.pull_max_s:
+                self._pull = None
+                self._pulled = True
 
     def _path_point(self, s: float) -> tuple[float, float]:
         path = self.path
@@ -456,8 +475,15 @@ class World:
         self.user_grip = grip
         moving = abs(self.v) > 0.03
         target = self.preferred_speed(self.t_s) if (grip and moving) else 0.0
+        self._hear_request_for_help(grip)
         if grip and self.v < -0.03:
-            target = self.v                         # it backs up, announced: the user steps back with it
+            # it backs up, announced: the user steps back with it; after pulling it back a step
+            # the user stands (and the handle leaves the end of its travel)
+            target = 0.0 if self._pulled else self.v
+        else:
+            self._pulled = False
+        if self._pull is not None:
+            target = -u.pull_speed_mps              # stepping back, the handle held out: the robot is pulled
         ext_now = self.s_att - self.s_user - u.cane_length_m
         if self._catching_up:
             if ext_now > u.extension_max_m:

@@ -4,7 +4,13 @@ corners into the wall). Standing there for ever leaves a blind user stranded, so
 `back_wait_s` it announces that it backs up, waits `back_lead_s` for the user to step back,
 and backs up slowly until a turn on the spot is clear again, and `back_spare_m` more, at
 most `back_max_m`, and never into a remembered obstacle or while the user pushes the handle
-in (the lower limit switch: they are not stepping back). Then it asks the user for help.
+in (the lower limit switch: they are not stepping back). Then it asks the user for help:
+"please pull me back a step". A pull is the handle held out at the end of its travel (the
+upper limit switch) while it asks; the robot then follows it back slowly, at most
+`back_max_m`, as long as the pull lasts, and then looks anew from there. The user stands
+behind, where the camera never looks, so their pull says more of the way back than what the
+robot remembers there from passing views; only what stays put (a wall seen for a while, or
+touched: the caller's `pull_clear`) stops it.
 
 After a contact (a bump, a wheel stall) the robot backs off `back_max_m` on the user's go
 before it turns (`request`): what it touched is there but only the touched points are
@@ -22,6 +28,7 @@ class BackStep:
     say: str | None       # what to tell the user this tick, if anything
     buzz: str | None      # ... and the haptic pattern with it
     reason: str
+    pulled: bool = False  # following the user's pull (checked against what stays put only)
 
 
 class BackingUp:
@@ -36,6 +43,7 @@ class BackingUp:
         self._start_xy: tuple[float, float] | None = None
         self._asked_ns: int | None = None
         self._clear_xy: tuple[float, float] | None = None   # where a quarter turn first had room
+        self._pull_xy: tuple[float, float] | None = None    # where the user's pull began
 
     def request(self) -> None:
         """Back off now (after the announcement and its lead), the whole back_max_m."""
@@ -52,7 +60,8 @@ class BackingUp:
         return self._start_xy is not None and self._asked_ns is None
 
     def step(self, now_ns: int, boxed: bool, xy: tuple[float, float], back_clear: bool,
-             handle_pushed: bool, turn_clear: bool = False) -> BackStep | None:
+             handle_pushed: bool, turn_clear: bool = False, handle_pulled: bool = False,
+             pull_clear: bool = False) -> BackStep | None:
         """None: not boxed in (or not for long), guidance's own command stands. Once it backs,
         it backs until `turn_clear` (the caller's check that a turn on the spot has room for a
         quarter turn, not just the first degrees: else it would nibble back a few millimetres
@@ -93,6 +102,15 @@ class BackingUp:
         if self._asked_ns is None:
             self._start_xy = xy
             return self.step(now_ns, boxed, xy, back_clear, handle_pushed, turn_clear)
+        if handle_pulled and pull_clear and (self._pull_xy is None or math.dist(xy, self._pull_xy) < gc.back_max_m):
+            first = self._pull_xy is None
+            if first:
+                self._pull_xy = xy
+            return BackStep(-gc.back_speed_mps, "following you back" if first else None, None, "pulled back by the user",
+                            pulled=True)
+        if self._pull_xy is not None:
+            self.reset()                # the pull is over: guidance looks anew from here
+            return None
         if (now_ns - self._asked_ns) / 1e9 >= gc.back_remind_s:
             return self._ask(now_ns)
         return BackStep(0.0, None, None, "boxed in: waiting for help")

@@ -46,6 +46,8 @@ class Guidance:
         self._free_points: np.ndarray | None = None    # ... and the floor it remembers seen free
         self._xy = (0.0, 0.0)                          # odometry position of this tick
         self._handle_pushed = False                    # the cane's lower limit switch this tick
+        self._handle_pulled = False                    # ... and its upper one
+        self._percept = None                           # this tick's
         self.mode = gc.mode
         self.goal_heading_rad: float | None = None     # odometry frame
         self.target_heading_rad: float | None = None
@@ -145,8 +147,10 @@ class Guidance:
         self._last_ns = now_ns
         self._now_ns = now_ns
         self._obstacles = percept.memory_points if percept is not None else np.zeros((0, 2))
+        self._percept = percept
         self._xy = (pose[0], pose[1])
         self._handle_pushed = bool(getattr(cane, "lower", False))
+        self._handle_pulled = bool(getattr(cane, "upper", False))
         self._free_points = getattr(percept, "free_points", None) if percept is not None else None
         heading = pose[2]
         if v_meas_mps > gc.min_speed_mps * 0.75:
@@ -411,8 +415,11 @@ class Guidance:
             if self.backing.backing:      # room for a quarter turn on the spot, one way or the other
                 quarter_s = math.pi / 2 / spin
                 turn_clear = not (self.sweep.hits(pts, 0.0, spin, quarter_s) and self.sweep.hits(pts, 0.0, -spin, quarter_s))
+            # the user's pull (after it asked for help) stops only for what stays put behind
+            pull_clear = self._handle_pulled and not self.sweep.hits(
+                self._percept.settled() if self._percept is not None else pts, -self.gc.back_speed_mps, 0.0)
             back = self.backing.step(self._now_ns, boxed, self._xy, not self.sweep.hits(pts, -self.gc.back_speed_mps, 0.0),
-                                     self._handle_pushed, turn_clear)
+                                     self._handle_pushed, turn_clear, self._handle_pulled, pull_clear)
         else:
             self.backing.reset()
         if was_backing and not self.backing.backing and back is None:
@@ -420,18 +427,20 @@ class Guidance:
             self._look_flips = 0
             self._blocked_since = self._now_ns if self._blocked_since is not None else None
             self._blocked_turned = False
+        pulled = back is not None and back.pulled
         if back is not None:
             v, omega, reason = back.v_mps, 0.0, back.reason
             if back.say:
                 self._say(back.say, PRIORITY_SAFETY, self._now_ns, "boxed")
-                self._vibrate(back.buzz, self._now_ns)
+                if back.buzz:
+                    self._vibrate(back.buzz, self._now_ns)
         elif vetoed:
             # neither the walk nor the turn it wanted is clear. Stand, and say so
             self._say("no safe way. stopping", PRIORITY_SAFETY, self._now_ns, "no-way")
             self._vibrate("stop", self._now_ns)
         v_was = self.limiter.v_mps
         v, omega = self.limiter.step(v, omega, dt)
-        if self.sweep.hits(self._obstacles, v, omega):      # the ramp still turns: stop the turn now
+        if not pulled and self.sweep.hits(self._obstacles, v, omega):      # the ramp still turns: stop the turn now
             v_new, omega, _ = self._limit(v, omega)
             if v_new < v:
                 # the walk must stop too: at the braking limit, unless the braking distance

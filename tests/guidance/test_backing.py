@@ -20,14 +20,17 @@ def corner(side_from_x_m):
     return np.array(ahead + left)
 
 
-def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0), settled=True):
+def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0), settled=True, upper=None):
     """Steps guidance with the pose following its own commands; the points in the robot frame,
-    all of them settled (seen long enough to stay put) or none."""
+    all of them settled (seen long enough to stay put) or none. upper(t_s): the cane's upper
+    switch (the user holding the handle out: a pull), default never."""
     x, y = start_xy
     yaw = 0.0
     log = []
     cane = CaneSample(0, 0, False, lower, True)
     for k in range(int(seconds * 1e9 / DT_NS)):
+        if upper is not None:
+            cane = CaneSample(0, 0, upper(k * DT_NS / 1e9), lower, True)
         c, s = math.cos(yaw), math.sin(yaw)
         d = world_pts - (x, y)
         rel = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
@@ -85,6 +88,51 @@ def test_it_does_not_back_into_what_it_remembers_behind():
     log = drive(Guidance(GC, DRIVE, (320, 240), ear), pts, 8.0)
     assert min(x for _, x, _, _ in log) > -0.03
     assert "boxed in. please pull me back a step" in ear.said
+
+
+ASK = "boxed in. please pull me back a step"
+
+
+def _pull_when_asked(ear, pull_s):
+    """A user who, asked for help, holds the handle out (the upper switch) for pull_s."""
+    asked = {}
+
+    def upper(t_s):
+        if "t" not in asked and ASK in ear.said:
+            asked["t"] = t_s
+        return "t" in asked and t_s - asked["t"] < pull_s
+    return upper, asked
+
+
+def test_asked_for_help_it_follows_the_users_pull_then_looks_anew():
+    ear = Ear()
+    upper, asked = _pull_when_asked(ear, 2.0)
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), corner(-2.0), 16.0, upper=upper)
+    t_ask = asked["t"]
+    x_ask = next(x for t, x, _, _ in log if t >= t_ask)
+    pulled = [(t, x, d) for t, x, _, d in log if d.reason.startswith("pulled back")]
+    assert pulled and "following you back" in ear.said
+    # slowly (the acceleration limit ramps it to back_speed_mps), straight back
+    assert all(-GC.back_speed_mps - 1e-9 <= d.v_mps < 0.0 and d.omega_rps == 0.0 for _, _, d in pulled)
+    assert sum(d.v_mps == -GC.back_speed_mps for _, _, d in pulled) > len(pulled) / 2
+    assert t_ask <= pulled[0][0] < t_ask + 0.1 and pulled[-1][0] < t_ask + 2.0 + 0.1   # only while pulled
+    x_after = min(x for _, x, _ in pulled)
+    assert x_ask - GC.back_max_m - 0.01 <= x_after < x_ask - 0.1                      # at most back_max_m
+    # and then it is guidance's again: it does not stand there waiting for help
+    later = [d.reason for t, _, _, d in log if t > pulled[-1][0] + 0.1]
+    assert later and not all(r.startswith("boxed in: waiting for help") for r in later)
+
+
+@pytest.mark.parametrize("settled", [True, False])
+def test_a_pull_stops_only_for_what_stays_put_behind(settled):
+    # a wall remembered just behind: seen long (settled) it holds the robot, passing views do not
+    pts = np.concatenate([corner(-2.0), [(-0.27, y) for y in np.linspace(-0.3, 0.3, 20)]])
+    ear = Ear()
+    upper, asked = _pull_when_asked(ear, 2.0)
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), pts, 10.0, settled=settled, upper=upper)
+    assert asked
+    moved_back = min(x for _, x, _, _ in log) < -0.1
+    assert moved_back != settled
 
 
 # The soak's traps (robot frame, at the pose where it stood): what it remembered beside the

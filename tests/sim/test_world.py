@@ -100,6 +100,34 @@ def test_looking_left_and_right_on_the_spot_does_not_walk_the_user_back(sim_hal,
     assert math.dist(world.user_xy, start) < 0.1
 
 
+def test_asked_to_pull_the_robot_back_the_user_holds_the_handle_out_until_it_follows(sim_hal, scenario_file):
+    hal, world, _ = sim_hal(scenario_file({**WALL_AHEAD, "walls": []}))
+    run_for(hal, 1.0)
+    assert not hal.cane.read().upper
+    hal.speech_out.say("boxed in. please pull me back a step")
+    run_for(hal, 1.5)
+    assert hal.cane.read().upper                        # pulled: the handle at the end of its travel
+    assert [e for e in world.events if e["kind"] == "user-pull"]
+    # the robot follows slowly; the user steps back with it, pull_m in all, then stops pulling
+    start = world.user_xy
+    hal.drive.set_velocity(-0.1, 0.0)
+    ups = []
+    run_for(hal, 4.0, each=lambda: ups.append(hal.cane.read().upper))
+    hal.drive.stop()
+    assert ups[0] and not ups[-1]
+    assert 0.25 <= math.dist(world.user_xy, start) <= 0.45
+    run_for(hal, 2.0)
+    assert not hal.cane.read().upper
+
+
+def test_a_user_told_nothing_never_pulls(sim_hal, scenario_file):
+    hal, world, _ = sim_hal(scenario_file({**WALL_AHEAD, "walls": []}))
+    hal.speech_out.say("obstacle ahead")
+    ups = []
+    run_for(hal, 3.0, each=lambda: ups.append(hal.cane.read().upper))
+    assert not any(ups) and not [e for e in world.events if e["kind"] == "user-pull"]
+
+
 def test_scripted_grip_release_and_speech(sim_hal, scenario_file):
     data = {**WALL_AHEAD, "grip_releases": [{"at_s": 1.0, "duration_s": 1.0}],
             "speech": [{"at_s": 0.5, "text": "Go"}]}
