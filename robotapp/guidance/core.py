@@ -60,6 +60,7 @@ class Guidance:
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
         self._look_flips = 0                           # looks a settled obstacle turned back, this blocked spell
+        self._flip_headings: list[float] = []          # the headings of every look turned back, this spell
         self._walk_heading_rad: float | None = None    # the heading it last walked forward along
         self._unturn_to: float | None = None           # a back-off waits until it has turned back to this
         self._now_ns = 0
@@ -113,6 +114,7 @@ class Guidance:
         self._pending = None
         self._blocked_since = None
         self._look_flips = 0
+        self._flip_headings = []
         self._vetoed_since = None
         self._veto_look = False
         self._unturn_to = None
@@ -240,6 +242,7 @@ class Guidance:
         self._blocked_since = None
         self._blocked_turned = False
         self._look_flips = 0
+        self._flip_headings = []
         if (choice is None or choice.safe) and (self._look_until_ns is None or now_ns >= self._look_until_ns):
             self._look_side = None
         err = rel
@@ -330,6 +333,7 @@ class Guidance:
                     # that way swings the body into something beside it: look the other way
                     if self.sweep.hits(percept.settled(), 0.0, omega):
                         self._look_flips += 1             # ... something that stays there, not a passer-by
+                    self._flip_headings.append(heading)
                     self._look_side = -math.copysign(1.0, err)
                     self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))
                     omega = -omega
@@ -347,8 +351,18 @@ class Guidance:
         """The looks of this blocked spell were turned back twice by what stays put (walls,
         contacts; not people walking past, whose cells are seen a few frames only): the
         robot can only swing between two things it would hit. Boxed in, like a corner: it
-        backs up."""
-        return self._look_flips >= 2
+        backs up. So it is too when its looks were turned back `wiggle_flips` times within
+        `wiggle_span_deg` of heading, whatever turned them: it can turn neither way, and a
+        passer-by would have moved on (soak-hall, 937 s: it wiggled a few degrees for ever
+        between obstacles seen too briefly to be settled)."""
+        gc = self.gc
+        if self._look_flips >= 2:
+            return True
+        h = self._flip_headings
+        if len(h) < gc.wiggle_flips:
+            return False
+        rel = [wrap_angle(a - h[-1]) for a in h[-gc.wiggle_flips:]]
+        return max(rel) - min(rel) <= math.radians(gc.wiggle_span_deg)
 
     def _openness(self, percept) -> tuple[float, float]:
         """How open the left and the right are, over a fan wider than the view (the way round a
@@ -425,6 +439,7 @@ class Guidance:
         if was_backing and not self.backing.backing and back is None:
             # backed up until a turn has room: stop, wait and look anew from here
             self._look_flips = 0
+            self._flip_headings = []
             self._blocked_since = self._now_ns if self._blocked_since is not None else None
             self._blocked_turned = False
         pulled = back is not None and back.pulled

@@ -69,6 +69,8 @@ class GuideConfig:
     back_speed_mps: float = setting(0.1, gt=0, le=0.3, doc="backing-up speed")
     back_spare_m: float = setting(0.04, ge=0, le=0.2, doc="... and this much more once a quarter turn has room")
     back_max_m: float = setting(0.3, gt=0, le=1.0, doc="back up at most this far, then ask the user for help")
+    wiggle_flips: int = setting(4, ge=2, doc="looks turned back this often within wiggle_span_deg: boxed in, whatever turned them")
+    wiggle_span_deg: float = setting(20.0, gt=0, doc="... the heading span of those looks")
     back_remind_s: float = setting(15.0, gt=0, doc="while boxed in and backed up as far as allowed, ask again this often")
     # corridor mode (seed 002 section 4.2)
     grid_rows: int = setting(1, ge=1, le=5, doc="rows of the TTT grid")

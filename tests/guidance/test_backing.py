@@ -158,6 +158,27 @@ def test_looks_hemmed_in_between_walls_back_up_then_walk_on(case):
     assert walked and walked[-1][1] - walked[0][1] > 1.0, "did not walk on after backing up"
 
 
+# soak-hall, 937 s (on 3a6578c): what it remembered round the body (robot frame), none of it
+# seen long enough to be settled; its looks were turned back every half second within 7
+# degrees of heading, for ever
+WIGGLE = np.array([[0.453, 0.155], [-0.739, -0.523], [-0.442, -0.521], [-0.746, -0.596], [-0.591, -0.55],
+                   [-0.349, -0.383], [-0.216, -0.371], [0.089, -0.289], [-0.612, -0.5], [-0.457, -0.429],
+                   [-0.117, -0.449], [-0.07, -0.27], [0.506, -0.227], [0.606, -0.272], [0.707, -0.241]])
+
+
+def test_looks_turned_back_within_a_few_degrees_back_up_whatever_turned_them():
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    g.goal_heading_rad = -1.058               # as it was: the way on lay 61 degrees right
+    log = drive(g, WIGGLE, 25.0, settled=False)
+    said = ear.said
+    assert "boxed in. backing up, step back" in said
+    i = said.index("boxed in. backing up, step back")
+    assert said[:i].count("turning left to look") + said[:i].count("turning right to look") <= GC.wiggle_flips + 1
+    assert min(x for _, x, _, _ in log) < -0.1
+    assert sum(d.reason == "free" for _, _, _, d in log) > 100     # and then it walks on
+
+
 def test_people_passing_beside_it_do_not_hem_it_in():
     """crossing: the same looks turned back by people walking past (their cells seen a few
     frames only, none settled) are no reason to back up into the user: it waits and looks."""
