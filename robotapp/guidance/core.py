@@ -334,6 +334,7 @@ class Guidance:
                     if self.sweep.hits(percept.settled(), 0.0, omega):
                         self._look_flips += 1             # ... something that stays there, not a passer-by
                     self._flip_headings.append(heading)
+                    del self._flip_headings[:-gc.wiggle_flips]     # only the last few count: bounded
                     self._look_side = -math.copysign(1.0, err)
                     self.target_heading_rad = wrap_angle(heading + self._look_side * math.radians(gc.blocked_turn_deg))
                     omega = -omega
@@ -361,7 +362,7 @@ class Guidance:
         h = self._flip_headings
         if len(h) < gc.wiggle_flips:
             return False
-        rel = [wrap_angle(a - h[-1]) for a in h[-gc.wiggle_flips:]]
+        rel = [wrap_angle(a - h[-1]) for a in h]
         return max(rel) - min(rel) <= math.radians(gc.wiggle_span_deg)
 
     def _openness(self, percept) -> tuple[float, float]:
