@@ -82,10 +82,6 @@ def test_tracks_of_a_run_are_carried_from_the_runs_frame(stage):
     _same_tracks(stage.seen, carry_tracks(stage._confirmed, (t1 - t0) / 1e9, *_Ego().motion_between(t0, t1)))
 
 
-def _kill(stage, sig):
-    os.kill(stage.worker.worker.pid, sig)
-
-
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP])
 def test_a_worker_that_dies_or_hangs_is_an_error_and_is_restarted(sig):
     stage = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=0.5))
@@ -94,7 +90,7 @@ def test_a_worker_that_dies_or_hangs_is_an_error_and_is_restarted(sig):
         for f in frames[:8]:
             stage.process(f, _Ego())
         old_pid = stage.worker.worker.pid
-        _kill(stage, sig)
+        os.kill(old_pid, sig)
         errors_at = []
         for f in frames[8:]:
             tracks = stage.process(f, _Ego())
