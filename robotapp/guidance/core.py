@@ -60,7 +60,8 @@ class Guidance:
         self._look_side: float | None = None           # the side the last look turned to
         self._look_until_ns: int | None = None         # ... kept until then
         self._look_flips = 0                           # looks a settled obstacle turned back, this blocked spell
-        self._flip_headings: list[float] = []          # the headings of every look turned back, this spell
+        self._flip_headings: list[float] = []          # the headings of the last looks turned back, this spell
+        self._spell_ns: int | None = None              # when this blocked spell began (looks included)
         self._walk_heading_rad: float | None = None    # the heading it last walked forward along
         self._unturn_to: float | None = None           # a back-off waits until it has turned back to this
         self._now_ns = 0
@@ -113,8 +114,7 @@ class Guidance:
         self._last_ns = None
         self._pending = None
         self._blocked_since = None
-        self._look_flips = 0
-        self._flip_headings = []
+        self._new_spell()
         self._vetoed_since = None
         self._veto_look = False
         self._unturn_to = None
@@ -241,8 +241,7 @@ class Guidance:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False
-        self._look_flips = 0
-        self._flip_headings = []
+        self._new_spell()
         if (choice is None or choice.safe) and (self._look_until_ns is None or now_ns >= self._look_until_ns):
             self._look_side = None
         err = rel
@@ -301,6 +300,8 @@ class Guidance:
         """No section is safe: stop, say so, and after a while turn toward the more open
         side to look again (flow needs motion to see)."""
         gc = self.gc
+        if self._spell_ns is None:
+            self._spell_ns = now_ns
         if self._blocked_since is None:
             self._blocked_since = now_ns
             self._say("no safe way. stopping", PRIORITY_SAFETY, now_ns, "no-way")
@@ -355,15 +356,30 @@ class Guidance:
         backs up. So it is too when its looks were turned back `wiggle_flips` times within
         `wiggle_span_deg` of heading, whatever turned them: it can turn neither way, and a
         passer-by would have moved on (soak-hall, 937 s: it wiggled a few degrees for ever
-        between obstacles seen too briefly to be settled)."""
+        between obstacles seen too briefly to be settled); and when they were turned back at
+        the same two bounds for `wiggle_hold_s`. Turning on the spot teaches no depth, so
+        looking again within the same bounds finds nothing new; backing up moves the camera."""
         gc = self.gc
         if self._look_flips >= 2:
             return True
         h = self._flip_headings
         if len(h) < gc.wiggle_flips:
             return False
+        span = math.radians(gc.wiggle_span_deg)
         rel = [wrap_angle(a - h[-1]) for a in h]
-        return max(rel) - min(rel) <= math.radians(gc.wiggle_span_deg)
+        if max(rel) - min(rel) <= span:
+            return True
+        # swinging between the same two bounds, each look turned back where the one before the
+        # last was, for longer than a passer-by takes: the sector between them has no way out,
+        # however wide (soak-hall, 1637 s: 41 degrees apart, for ever)
+        same_bounds = all(abs(wrap_angle(h[i] - h[i - 2])) <= span / 2 for i in range(2, len(h)))
+        return same_bounds and self._spell_ns is not None and (self._now_ns - self._spell_ns) / 1e9 >= gc.wiggle_hold_s
+
+    def _new_spell(self) -> None:
+        """Walking again (or looking anew after backing up): what turned the looks back is history."""
+        self._look_flips = 0
+        self._flip_headings = []
+        self._spell_ns = None
 
     def _openness(self, percept) -> tuple[float, float]:
         """How open the left and the right are, over a fan wider than the view (the way round a
@@ -439,8 +455,7 @@ class Guidance:
             self.backing.reset()
         if was_backing and not self.backing.backing and back is None:
             # backed up until a turn has room: stop, wait and look anew from here
-            self._look_flips = 0
-            self._flip_headings = []
+            self._new_spell()
             self._blocked_since = self._now_ns if self._blocked_since is not None else None
             self._blocked_turned = False
         pulled = back is not None and back.pulled

@@ -71,6 +71,7 @@ class GuideConfig:
     back_max_m: float = setting(0.3, gt=0, le=1.0, doc="back up at most this far, then ask the user for help")
     wiggle_flips: int = setting(4, ge=2, doc="looks turned back this often within wiggle_span_deg: boxed in, whatever turned them")
     wiggle_span_deg: float = setting(20.0, gt=0, doc="... the heading span of those looks")
+    wiggle_hold_s: float = setting(12.0, gt=0, doc="looks turned back at the same two bounds (within half wiggle_span_deg) this long in one blocked spell: boxed in too, however wide the bounds (passers-by have gone by then)")
     back_remind_s: float = setting(15.0, gt=0, doc="while boxed in and backed up as far as allowed, ask again this often")
     # corridor mode (seed 002 section 4.2)
     grid_rows: int = setting(1, ge=1, le=5, doc="rows of the TTT grid")

@@ -20,10 +20,11 @@ def corner(side_from_x_m):
     return np.array(ahead + left)
 
 
-def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0), settled=True, upper=None):
+def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0), settled=True, upper=None, gone_s=None):
     """Steps guidance with the pose following its own commands; the points in the robot frame,
     all of them settled (seen long enough to stay put) or none. upper(t_s): the cane's upper
-    switch (the user holding the handle out: a pull), default never."""
+    switch (the user holding the handle out: a pull), default never. gone_s: the points are
+    gone from then on (people who walked past)."""
     x, y = start_xy
     yaw = 0.0
     log = []
@@ -32,7 +33,7 @@ def drive(g, world_pts, seconds, lower=False, start_xy=(0.0, 0.0), settled=True,
         if upper is not None:
             cane = CaneSample(0, 0, upper(k * DT_NS / 1e9), lower, True)
         c, s = math.cos(yaw), math.sin(yaw)
-        d = world_pts - (x, y)
+        d = (world_pts if gone_s is None or k * DT_NS / 1e9 < gone_s else world_pts[:0]) - (x, y)
         rel = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
         p = percept(rel)
         p.settled_points = rel if settled else np.zeros((0, 2))
@@ -179,14 +180,38 @@ def test_looks_turned_back_within_a_few_degrees_back_up_whatever_turned_them():
     assert sum(d.reason == "free" for _, _, _, d in log) > 100     # and then it walks on
 
 
+# soak-hall, 1659.8 s (on 86064a7): what it remembered round the body (robot frame, none of it
+# settled) in the hall's north-west corner; its looks swung 41 degrees left and right between
+# the same two bounds, every 1.7 s, for ever
+SWING = np.array([[0.634, 0.616], [0.439, 0.482], [0.58, 0.522], [0.34, -0.001], [0.39, -0.155], [0.694, 0.034],
+                  [0.618, 0.325], [0.585, 0.574], [0.723, 0.121], [0.723, -0.114], [0.66, 0.185], [0.67, 0.328]])
+
+
+def test_looks_turned_back_at_the_same_two_bounds_for_long_back_up_however_wide_the_bounds():
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    g.goal_heading_rad = 0.31                 # as it was: the way on lay 18 degrees left
+    log = drive(g, SWING, 30.0, settled=False)
+    said = ear.said
+    assert "boxed in. backing up, step back" in said
+    t_boxed = next(t for t, _, _, d in log if "boxed in" in d.reason)
+    # not before a passer-by would have gone, not much after
+    assert GC.wiggle_hold_s <= t_boxed <= GC.wiggle_hold_s + 6.0
+    assert any(d.v_mps < 0 for t, _, _, d in log if t > t_boxed), "never backed up"
+    assert sum(d.reason == "free" and d.v_mps > 0 for _, _, _, d in log) > 100     # and then it walks on
+
+
 def test_people_passing_beside_it_do_not_hem_it_in():
     """crossing: the same looks turned back by people walking past (their cells seen a few
-    frames only, none settled) are no reason to back up into the user: it waits and looks."""
+    frames only, none settled) are no reason to back up into the user: it waits and looks,
+    and walks on once they have gone (a little before wiggle_hold_s here)."""
     ear = Ear()
-    log = drive(Guidance(GC, DRIVE, (320, 240), ear), HEMMED["contacts"], 20.0, settled=False)
+    gone_s = GC.wiggle_hold_s - 1.0
+    log = drive(Guidance(GC, DRIVE, (320, 240), ear), HEMMED["contacts"], 20.0, settled=False, gone_s=gone_s)
     assert all(d.v_mps >= 0.0 for _, _, _, d in log)
     assert not any("boxed in" in text for text in ear.said)
-    assert sum(abs(d.omega_rps) > 0.1 for _, _, _, d in log) > 30, "it stopped looking"
+    assert sum(abs(d.omega_rps) > 0.1 for t, _, _, d in log if t < gone_s) > 30, "it stopped looking"
+    assert sum(d.reason == "free" and d.v_mps > 0 for t, _, _, d in log if t > gone_s) > 100, "it did not walk on"
 
 
 def test_a_way_the_sweep_vetoes_for_a_while_makes_it_look_the_way_the_sweep_allows(monkeypatch):
