@@ -16,7 +16,7 @@ from hal.errors import DeviceError
 from hal.interfaces import PRIORITY_INFO, PRIORITY_NAVIGATION, PRIORITY_SAFETY, Hal
 from robotapp.config import BoardConfig
 from robotapp.guidance.core import Guidance
-from robotapp.guidance.yielding import YieldParams, YieldPolicy
+from robotapp.guidance.yielding import YieldPolicy
 from robotapp.interaction.core import Interaction
 from robotapp.perception.moving_stage import MovingStage
 from robotapp.perception.ground_speed import GroundSpeed
@@ -93,7 +93,7 @@ class GuideRobot:
         self.last_percept = None
         # moving people (issue 6, seed 004): the detector and the yield policy
         self.moving = MovingStage(hal.camera.info, cam, config.perception.moving)
-        self.yielding = YieldPolicy(getattr(config.guide, "yielding", None) or YieldParams(), self.interaction)
+        self.yielding = YieldPolicy(config.guide.yielding, self.interaction)
 
     # ------------------------------------------------------------------ events
     def emit(self, kind: str, **fields) -> None:
@@ -316,7 +316,9 @@ class GuideRobot:
         if self._back_off_pending:
             self._back_off_pending = False
             self.guidance.back_off(pose[2])
-        d = self.guidance.step(self.now_ns, self.last_percept, pose, snap.cane, self.perception.ego.speed_mps)
+        # someone walking head-on: the way on shifts to the side (waiting in their way helps no one)
+        aside = self.yielding.aside_offset(self.now_ns, self.moving.tracks, pose)
+        d = self.guidance.step(self.now_ns, self.last_percept, pose, snap.cane, self.perception.ego.speed_mps, aside)
         # moving people (issue 6): a person on a collision course caps guidance's speed (wait / yield)
         y = self.yielding.apply(self.now_ns, self.moving.tracks, d.v_mps, d.omega_rps)
         if y.yielding:

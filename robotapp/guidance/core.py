@@ -143,7 +143,10 @@ class Guidance:
             self._warned[name] = hot
 
     # ------------------------------------------------------------ the decision
-    def step(self, now_ns: int, percept, pose: tuple[float, float, float], cane, v_meas_mps: float) -> Decision:
+    def step(self, now_ns: int, percept, pose: tuple[float, float, float], cane, v_meas_mps: float,
+             goal_offset_rad: float = 0.0) -> Decision:
+        """goal_offset_rad: the way on is shifted by this for now (stepping aside for a person,
+        aside.py); the goal itself does not follow the shift."""
         gc = self.gc
         dt = 1 / 30 if self._last_ns is None else max(1e-3, (now_ns - self._last_ns) / 1e9)
         self._last_ns = now_ns
@@ -181,7 +184,7 @@ class Guidance:
                 return self._out(0.0, omega, dt, "turning back before backing off")
             self._unturn_to = None                # turned back (or that turn is not clear): back off now
             self.backing.request()
-        goal_rel = wrap_angle(self.goal_heading_rad - heading)
+        goal_rel = wrap_angle(self.goal_heading_rad + goal_offset_rad - heading)
         if self._spin:
             if abs(goal_rel) < math.radians(12):
                 self._spin = False
@@ -237,7 +240,7 @@ class Guidance:
                 self._pending = None
                 self.target_heading_rad = new_target
                 reason = "creeping"
-        if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe):
+        if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe) and not goal_offset_rad:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False

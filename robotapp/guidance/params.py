@@ -1,9 +1,10 @@
 """Tunables of guidance (the [guide] table of a board file)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hal.schema import setting
+from robotapp.guidance.yielding import YieldParams
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,8 @@ class GuideConfig:
     balance_gain: float = setting(0.6, ge=0, doc="turn rate per unit of eq. 15's control (1/s difference)")
     wall_ttt_s: float = setting(2.5, gt=0, doc="middle-column TTT below this is a wall ahead")
     ttt_alpha: float = setting(0.4, gt=0, le=1, doc="temporal filter of the column TTTs")
+    # giving way to people (issue 6; [guide.yielding], [guide.yielding.aside])
+    yielding: YieldParams = field(default_factory=YieldParams)
 
     def __post_init__(self):
         if self.flow_method not in ("seed", "corners", "lk"):

@@ -29,6 +29,7 @@ import numpy as np
 
 from hal.interfaces import PRIORITY_NAVIGATION
 from hal.schema import setting
+from robotapp.guidance.aside import AsideParams, StepAside
 from robotapp.perception.moving import Encounter, EncounterParams, assess_tracks
 
 __all__ = ["YieldParams", "YieldDecision", "YieldPolicy"]
@@ -49,6 +50,7 @@ class YieldParams:
     unseen_sigmas: float = setting(1.0, ge=0, doc="a person predicted out of view (Track.predicted_s > 0) is a collision course when its closest approach is within collision_distance_m plus this many position sigmas")
     unseen_margin_max_m: float = setting(0.8, ge=0, doc="... that margin at most (a long-lost track does not stop the robot for ever)")
     encounter: EncounterParams = field(default_factory=EncounterParams)
+    aside: AsideParams = field(default_factory=AsideParams)
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,7 @@ class YieldPolicy:
         self._conflict_until_ns: int | None = None
         self._said: dict[str, int] = {}
         self._waiting = False
+        self.aside = StepAside(self.p.aside)
         self.last: YieldDecision | None = None
 
     def reset(self) -> None:
@@ -76,6 +79,16 @@ class YieldPolicy:
         self._last_ns = None
         self._conflict_until_ns = None
         self._waiting = False
+        self.aside.reset()
+
+    def aside_offset(self, now_ns: int, tracks, pose: tuple[float, float, float]) -> float:
+        """The goal offset (rad, + left) for guidance this tick: stepping aside for a person
+        walking head-on (aside.py). Said once as it starts."""
+        before = self.aside.active_ids
+        offset = self.aside.update(tracks, pose)
+        if offset and not (self.aside.active_ids & before):
+            self._say_text(f"person ahead, stepping {'left' if offset > 0 else 'right'}", now_ns)
+        return offset
 
     # -------------------------------------------------------------- the target cap
     def target_cap(self, tracks, v_want_mps: float) -> tuple[float, Encounter | None]:
@@ -85,6 +98,11 @@ class YieldPolicy:
         cap, worst = math.inf, None
         half = p.encounter.path_half_width_m
         for e, tr in zip(assess_tracks(tracks, v, p.encounter), [t for t in tracks if t.confirmed]):
+            if tr.id in self.aside.active_ids:
+                # walking head-on at the robot: waiting in their way helps no one; walk on, aside
+                if p.aside.speed_mps < cap:
+                    cap, worst = p.aside.speed_mps, e
+                continue
             x, y = tr.position_m
             margin = self._unseen_margin(tr)
             in_path_near = 0 < x < p.ahead_range_m and abs(y) <= half + margin
@@ -149,15 +167,21 @@ class YieldPolicy:
                 if self.interaction is not None:
                     self.interaction.vibrate("stop", now_ns)
             # turning in place toward a person is no escape: keep steering only while rolling
-            d = YieldDecision(v, omega_rps if v > 0 else 0.0, True,
-                              "waiting for a person" if v == 0.0 else "slowing for a person", enc)
+            reason = "waiting for a person" if v == 0.0 else "slowing for a person"
+            if v > 0.0 and enc is not None and enc.track_id in self.aside.active_ids:
+                reason = "stepping aside for a person"
+            d = YieldDecision(v, omega_rps if v > 0 else 0.0, True, reason, enc)
         self.last = d
         return d
 
     def _say(self, enc: Encounter | None, now_ns: int) -> None:
-        if enc is None or self.interaction is None:
+        if enc is None or enc.track_id in self.aside.active_ids:
+            return                            # said as the step aside began
+        self._say_text(enc.label or "person ahead", now_ns)
+
+    def _say_text(self, text: str, now_ns: int) -> None:
+        if self.interaction is None:
             return
-        text = enc.label or "person ahead"
         last = self._said.get(text)
         if last is not None and (now_ns - last) / 1e9 < self.p.repeat_s:
             return

@@ -1,0 +1,138 @@
+"""Stepping aside for someone walking head-on (issue 6).
+
+Waiting helps against a person crossing the path: they walk on out of it. It does not help
+against one walking straight at the robot: they reach a robot that stands as surely as one
+that walks, and the user, a cane's length behind on the robot's own path, is in their way too.
+So for an oncoming person (a confirmed track whose walk over the ground points at the robot)
+whose line passes nearer than `clear_m` to the robot or to the user, the way the user wants to
+go is shifted `offset_deg` to the side away from that line (to `default_side` when the robot
+is on it), for free roving to steer by (it still keeps clear of everything else), until both
+the robot and the user are clear of the line or the person has passed the user. The user is
+where the robot was `user_trail_m` back along its path (the sim's user and a real one follow
+the robot's path), so that point has to leave the line too, not just the robot.
+
+The robot walks on meanwhile (at most `speed_mps`): the sideways distance it gains before the
+meeting grows with its speed, and the user only leaves the line once the robot has walked a
+cane's length beyond where it turned.
+"""
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+from hal.schema import setting
+
+__all__ = ["AsideParams", "StepAside"]
+
+
+@dataclass(frozen=True)
+class AsideParams:
+    enabled: bool = setting(True, doc="step aside for a person walking head-on (waiting in their way helps no one)")
+    oncoming_min_speed_mps: float = setting(0.4, gt=0, doc="a person walking toward the robot at least this fast over the ground is oncoming")
+    oncoming_max_angle_deg: float = setting(35.0, gt=0, le=90, doc="... their walk within this of straight at the robot")
+    horizon_s: float = setting(8.0, gt=0, doc="... and the meeting within this time")
+    clear_m: float = setting(0.8, gt=0, doc="the robot and the user keep this far from an oncoming person's line (centre to centre)")
+    user_trail_m: float = setting(1.2, gt=0, doc="the user is this far back along the robot's path (cane and arm)")
+    offset_deg: float = setting(45.0, gt=0, le=80, doc="the way on is shifted this far to the side while stepping aside")
+    default_side: str = setting("right", doc="the side to step to when the robot is on the person's line: right | left")
+    speed_mps: float = setting(0.7, gt=0, doc="top speed while stepping aside")
+    path_step_m: float = setting(0.05, gt=0, doc="the robot's path is remembered at this spacing (where the user walks)")
+
+    def __post_init__(self):
+        if self.default_side not in ("right", "left"):
+            raise ValueError(f"aside.default_side: expected right or left, got {self.default_side!r}")
+
+
+def _side_of_line(px: float, py: float, ux: float, uy: float, qx: float, qy: float) -> tuple[float, float]:
+    """Distance of point q from the line through p along the unit vector u, and the sign of
+    q's side in robot axes (+1: toward +y, the left), all in the robot frame."""
+    dx, dy = qx - px, qy - py
+    along = dx * ux + dy * uy
+    nx, ny = dx - along * ux, dy - along * uy
+    return math.hypot(nx, ny), (1.0 if ny > 0 else -1.0) if abs(ny) > 1e-9 else 0.0
+
+
+class StepAside:
+    def __init__(self, params: AsideParams | None = None):
+        self.p = params or AsideParams()
+        # the robot's path in the odometry frame, newest last, long enough to hold the user's place
+        self._path: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=int(2 * self.p.user_trail_m / self.p.path_step_m) + 2)
+        self._side: dict[int, float] = {}        # track id -> the side chosen for it (kept while it lasts)
+        self.active_ids: set[int] = set()        # the tracks stepped aside from this tick
+        self.offset_rad = 0.0
+
+    def reset(self) -> None:
+        self._path.clear()
+        self._side.clear()
+        self.active_ids = set()
+        self.offset_rad = 0.0
+
+    def user_point(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        """Where the user is, robot frame: user_trail_m back along the path walked (straight
+        behind where the path is shorter than that)."""
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        left = self.p.user_trail_m
+        qx, qy = x, y
+        for px, py in reversed(self._path):
+            step = math.hypot(px - qx, py - qy)
+            if step >= left:
+                k = left / step
+                qx, qy = qx + k * (px - qx), qy + k * (py - qy)
+                left = 0.0
+                break
+            left -= step
+            qx, qy = px, py
+        dx, dy = qx - x, qy - y
+        ux, uy = c * dx + s * dy, -s * dx + c * dy
+        return ux - left, uy     # the part of the trail not walked yet lies straight behind
+
+    def _remember(self, pose) -> None:
+        x, y = pose[0], pose[1]
+        if not self._path or math.hypot(x - self._path[-1][0], y - self._path[-1][1]) >= self.p.path_step_m:
+            self._path.append((x, y))
+
+    def update(self, tracks, pose: tuple[float, float, float]) -> float:
+        """The goal offset (rad, + is left; 0: none) for this tick's tracks (robot frame)."""
+        p = self.p
+        self._remember(pose)
+        self.active_ids = set()
+        self.offset_rad = 0.0
+        if not p.enabled:
+            return 0.0
+        ux_user, uy_user = self.user_point(pose)
+        cos_max = math.cos(math.radians(p.oncoming_max_angle_deg))
+        best = None                               # (time to meet, side) of the nearest encounter
+        for tr in tracks or []:
+            if not tr.confirmed:
+                continue
+            x, y = tr.position_m
+            vx, vy = tr.velocity_mps
+            r, speed = math.hypot(x, y), math.hypot(vx, vy)
+            if x <= ux_user or r < 1e-6 or speed < p.oncoming_min_speed_mps:
+                self._side.pop(tr.id, None)       # passed the user (or standing): over
+                continue
+            toward = -(vx * x + vy * y) / r       # its speed toward the robot over the ground
+            oncoming = toward >= p.oncoming_min_speed_mps and toward >= cos_max * speed and r / toward <= p.horizon_s
+            if not (oncoming or tr.id in self._side):
+                continue                          # (once stepped aside from, until it has passed the user)
+            ux, uy = vx / speed, vy / speed
+            d_robot, side_robot = _side_of_line(x, y, ux, uy, 0.0, 0.0)
+            d_user, _ = _side_of_line(x, y, ux, uy, ux_user, uy_user)
+            if min(d_robot, d_user) >= p.clear_m:
+                continue                          # both are out of its way
+            side = self._side.get(tr.id)
+            if side is None:
+                side = side_robot if d_robot > 0.05 else (-1.0 if p.default_side == "right" else 1.0)
+                self._side[tr.id] = side
+            self.active_ids.add(tr.id)
+            t_meet = r / max(toward, p.oncoming_min_speed_mps)
+            if best is None or t_meet < best[0]:
+                best = (t_meet, side)
+        live = {tr.id for tr in tracks or []}
+        self._side = {i: s for i, s in self._side.items() if i in live}
+        if best is not None:
+            self.offset_rad = best[1] * math.radians(p.offset_deg)
+        return self.offset_rad
