@@ -109,7 +109,7 @@ class Egomotion:
             x, y, psi = self._ring_pose[newest]
             return (x + self.speed_mps * dt * math.cos(psi), y + self.speed_mps * dt * math.sin(psi),
                     psi + self.yaw_rate_rps * dt)
-        idx = [(newest - k) % self.RING for k in range(n)][::-1]   # oldest .. newest
+        idx = np.arange(newest - n + 1, newest + 1) % self.RING    # oldest .. newest (one call, not a list of n)
         ts = self._ring_t[idx]
         if t_ns <= ts[0]:
             return tuple(self._ring_pose[idx[0]])
