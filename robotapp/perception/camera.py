@@ -6,6 +6,7 @@ by `pitch_down_deg` about its X axis and sits at (mount_x_m, mount_y_m, mount_he
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -57,9 +58,10 @@ class CameraModel:
     def hfov_rad(self) -> float:
         return 2.0 * math.atan((self.width / 2) / self.fx)
 
-    @property
+    @functools.cached_property
     def down_c(self) -> np.ndarray:
-        """The world's down direction in camera coordinates."""
+        """The world's down direction in camera coordinates (computed once: it is asked for
+        several times a frame)."""
         return self.R_rc.T @ np.array([0.0, 0.0, -1.0])
 
     @property

@@ -61,16 +61,32 @@ class DepthResult:
     radial_info: np.ndarray | None = None  # share of the image structure along the radial direction (0..1)
 
 
-def derotate(cam: CameraModel, field: FlowField, R_c: np.ndarray):
-    """Undistort the matched points, then remove the rotation. Returns base-frame
-    normalised coords (x0, y0) and derotated newest-frame normalised coords (x1, y1)."""
+def normalised_points(cam: CameraModel, field: FlowField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Undistort the matched points: base-frame normalised coords (x0, y0) and the newest
+    frame's homogeneous rays (n,3) (x1, y1, 1), ready for `derotate`."""
     ux0, uy0 = cam.undistort_px(field.x0, field.y0)
     ux1, uy1 = cam.undistort_px(field.x1, field.y1)
     x0, y0 = cam.normalise(ux0, uy0)
-    x1, y1 = cam.normalise(ux1, uy1)
-    b = np.stack([x1, y1, np.ones_like(x1)], axis=1) @ R_c.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return x0, y0, b[:, 0] / b[:, 2], b[:, 1] / b[:, 2]
+    rays1 = np.empty((field.size, 3))
+    rays1[:, 0], rays1[:, 1] = cam.normalise(ux1, uy1)
+    rays1[:, 2] = 1.0
+    return x0, y0, rays1
+
+
+def _columns(*cols: np.ndarray) -> np.ndarray:
+    """np.stack(cols, axis=1) for a few 1-d arrays: the same array, at a fraction of
+    np.stack's cost on the ~100 vectors of a frame."""
+    out = np.empty((cols[0].size, len(cols)))
+    for j, col in enumerate(cols):
+        out[:, j] = col
+    return out
+
+
+def derotate(rays1: np.ndarray, R_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Remove the rotation: the newest-frame rays re-projected as if the camera had kept its
+    base-frame orientation (normalised coords x1, y1). The caller ignores division warnings."""
+    b = rays1 @ R_c.T
+    return b[:, 0] / b[:, 2], b[:, 1] / b[:, 2]
 
 
 def structure_tensor(gray: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, half: int = 3) -> np.ndarray:
@@ -129,20 +145,28 @@ def refine_rotation(px0: np.ndarray, py0: np.ndarray, x1: np.ndarray, y1: np.nda
     ww = w[use]
     sig = pc.flow_noise_px
     delta = np.zeros(k)
-    prior = (sig / pc.rot_prior_rad) ** 2
+    prior = (sig / pc.rot_prior_rad) ** 2 * np.eye(k)
     for _ in range(4):
         r = (e0 + A @ delta) / sig
         wr = ww / (1.0 + (r / 2.0) ** 2)
-        H = (A * wr[:, None]).T @ A + prior * np.eye(k)
-        g = (A * wr[:, None]).T @ e0
+        Aw_T = (A * wr[:, None]).T
+        H = Aw_T @ A + prior
+        g = Aw_T @ e0
         delta = -np.linalg.solve(H, g)
     return np.clip(delta, -pc.rot_max_rad, pc.rot_max_rad)
 
 
-def _row_sums(wnx: np.ndarray, wny: np.ndarray, nx: np.ndarray, ny: np.ndarray, c: np.ndarray) -> np.ndarray:
+def _row_sums(w: np.ndarray, nx: np.ndarray, ny: np.ndarray, c: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """The sums of w nx nx, w nx ny, w ny ny, w nx c, w ny c in one reduction (each row is
-    summed as np.sum sums it alone: the same bits)."""
-    return np.stack([wnx * nx, wnx * ny, wny * ny, wnx * c, wny * c]).sum(axis=1)
+    summed as np.sum sums it alone: the same bits). The products go into `rows`, a (5,m)
+    scratch array the caller reuses, instead of five new arrays and np.stack's copy."""
+    wnx, wny = np.multiply(w, nx, out=rows[3]), np.multiply(w, ny, out=rows[4])
+    np.multiply(wnx, nx, out=rows[0])
+    np.multiply(wnx, ny, out=rows[1])
+    np.multiply(wny, ny, out=rows[2])
+    np.multiply(wnx, c, out=rows[3])        # w nx is not needed after this row...
+    np.multiply(wny, c, out=rows[4])        # ... nor w ny after this one
+    return rows.sum(axis=1)
 
 
 def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarray, w: np.ndarray,
@@ -159,7 +183,10 @@ def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarra
     nx, ny = -dv / mag, du / mag
     c = nx * px + ny * py
     e = np.array(pred if pred is not None else (np.average(px, weights=w), np.average(py, weights=w)))
-    prior = 1.0 / pc.foe_prior_px ** 2 if pred is not None else 0.0
+    if pred is not None:                 # the prior's terms, the same every iteration
+        prior = 1.0 / pc.foe_prior_px ** 2
+        prior_A, prior_b = prior * np.eye(2), prior * np.asarray(pred)
+    rows = np.empty((5, px.size))
     robust = np.ones_like(w)
     for _ in range(5):
         d0 = np.maximum(np.hypot(px - e[0], py - e[1]), 5.0)
@@ -167,19 +194,18 @@ def estimate_foe(px0: np.ndarray, py0: np.ndarray, du: np.ndarray, dv: np.ndarra
         r = (nx * e[0] + ny * e[1] - c) / sig
         robust = 1.0 / (1.0 + (r / 2.0) ** 2)
         ww = w * robust / sig ** 2
-        sxx, sxy, syy, sxc, syc = _row_sums(ww * nx, ww * ny, nx, ny, c)
+        sxx, sxy, syy, sxc, syc = _row_sums(ww, nx, ny, c, rows)
         A = np.array([[sxx, sxy], [sxy, syy]])
         b = np.array([sxc, syc])
         if pred is not None:
-            A += prior * np.eye(2)
-            b += prior * np.asarray(pred)
+            A += prior_A
+            b += prior_b
         try:
             e = np.linalg.solve(A, b)
         except np.linalg.LinAlgError:
             return (np.nan, np.nan, 0.0, 0.0, False)
     # direction spread: the smaller eigenvalue share of the unweighted-by-noise normal matrix
-    wn = w * robust
-    sxx, sxy, syy, _, _ = _row_sums(wn * nx, wn * ny, nx, ny, c)
+    sxx, sxy, syy, _, _ = _row_sums(w * robust, nx, ny, c, rows)
     S = np.array([[sxx, sxy], [sxy, syy]])
     spread = float(np.linalg.eigvalsh(S)[0] / max(np.trace(S), 1e-12))
     outward = (px - e[0]) * du + (py - e[1]) * dv > 0           # expansion, not contraction
@@ -202,11 +228,19 @@ class DepthStage:
             watch: "Stopwatch | None" = None) -> DepthResult:
         """T_c, R_c: the newest camera's position and orientation in base-camera coordinates
         (from egomotion)."""
+        # nan and inf are expected (points at or behind the FOE, rays above the horizon): one
+        # errstate for the whole stage is cheaper than one per expression
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self._run(field, R_c, T_c, trust_depth, watch)
+
+    def _run(self, field: FlowField, R_c: np.ndarray, T_c: np.ndarray, trust_depth: bool,
+             watch: "Stopwatch | None") -> DepthResult:
         pc, cam = self.pc, self.cam
         tick = watch.lap if watch is not None else (lambda name: None)
         n = field.size
         dt = max((field.t1_ns - field.t0_ns) / 1e9, 1e-6)
-        x0, y0, x1, y1 = derotate(cam, field, R_c)
+        x0, y0, rays1 = normalised_points(cam, field)
+        x1, y1 = derotate(rays1, R_c)
         f = cam.fx
         pred = self.predicted_foe_px(T_c)
         w_foe = field.weight
@@ -221,7 +255,7 @@ class DepthStage:
             if np.any(delta != 0):
                 Rfix = _axis_rotation(axes[1], delta[1]) @ _axis_rotation(axes[0], delta[0])
                 R_c = Rfix @ R_c
-                x0, y0, x1, y1 = derotate(cam, field, R_c)
+                x1, y1 = derotate(rays1, R_c)
                 self.rotation_fix_rad = delta
         # isotropic px units around the principal point
         px0, py0, px1, py1 = x0 * f, y0 * f, x1 * f, y1 * f
@@ -249,16 +283,15 @@ class DepthStage:
             rx, ry = px0 - ex, py0 - ey
             d0 = np.hypot(rx, ry)
             M = field.tensor if field.tensor is not None else np.tile((0.5, 0.0, 0.5), (n, 1))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ux, uy = rx / d0, ry / d0
-                a = M[:, 0] * ux * ux + 2 * M[:, 1] * ux * uy + M[:, 2] * uy * uy    # information along r
-                radial = (ux * (M[:, 0] * du + M[:, 1] * dv) + uy * (M[:, 1] * du + M[:, 2] * dv)) / a
-                ex_, ey_ = du - radial * ux, dv - radial * uy                      # residual across r
-                rMr = M[:, 0] * ex_ * ex_ + 2 * M[:, 1] * ex_ * ey_ + M[:, 2] * ey_ * ey_
-                across = np.sqrt(np.maximum(rMr, 0.0) / np.maximum(1.0 - a, 1e-3))
-                tau_frames = d0 / radial
-                ttc = tau_frames * dt
-                Zp = Tz * tau_frames                             # depth now, base orientation
+            ux, uy = rx / d0, ry / d0
+            a = M[:, 0] * ux * ux + 2 * M[:, 1] * ux * uy + M[:, 2] * uy * uy    # information along r
+            radial = (ux * (M[:, 0] * du + M[:, 1] * dv) + uy * (M[:, 1] * du + M[:, 2] * dv)) / a
+            ex_, ey_ = du - radial * ux, dv - radial * uy                      # residual across r
+            rMr = M[:, 0] * ex_ * ex_ + 2 * M[:, 1] * ex_ * ey_ + M[:, 2] * ey_ * ey_
+            across = np.sqrt(np.maximum(rMr, 0.0) / np.maximum(1.0 - a, 1e-3))
+            tau_frames = d0 / radial
+            ttc = tau_frames * dt
+            Zp = Tz * tau_frames                             # depth now, base orientation
             incons = across > pc.perp_tol_px + pc.perp_tol_rel * np.abs(radial)
             aperture = a < pc.aperture_min                       # the edge runs along the radial direction
             # seed 001 section 8: near the FOE the radial flow is small and the depth is noise.
@@ -270,10 +303,9 @@ class DepthStage:
             gain = np.sqrt(np.clip(a, 1e-3, 1.0) / 0.5)           # radial noise ~ flow noise / sqrt(2a)
             weight = weight * d0 ** 2 / (d0 ** 2 + pc.foe_soft_px ** 2) * np.clip(radial * gain / (4 * pc.flow_noise_px), 0, 1)
             # 3D point now (base orientation, relative to the newest camera), then the newest camera's frame
-            P = np.stack([Zp * x1, Zp * y1, Zp], axis=1)
-            with np.errstate(invalid="ignore"):
-                P1 = P @ R_c                                     # = (R_c^T P^T)^T
-                height = cam.height_m - P @ cam.down_c
+            P = _columns(Zp * x1, Zp * y1, Zp)
+            P1 = P @ R_c                                     # = (R_c^T P^T)^T
+            height = cam.height_m - P @ cam.down_c
             depth = P1[:, 2]
             ok = (~near) & (~incons) & (~aperture) & (radial * gain >= pc.min_radial_px) & np.isfinite(depth)
             ok &= (depth >= pc.min_range_m) & (depth <= pc.max_range_m)
@@ -281,15 +313,13 @@ class DepthStage:
             # the floor's flow, predicted from the camera height, pitch and egomotion
             zf = cam.floor_depth(x0, y0)
             below = np.isfinite(zf)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                Pf = np.stack([zf * x0 - T_c[0], zf * y0 - T_c[1], zf - T_c[2]], axis=1)
-                fx1, fy1 = f * Pf[:, 0] / Pf[:, 2], f * Pf[:, 1] / Pf[:, 2]
+            Pf = _columns(zf * x0 - T_c[0], zf * y0 - T_c[1], zf - T_c[2])
+            fx1, fy1 = f * Pf[:, 0] / Pf[:, 2], f * Pf[:, 1] / Pf[:, 2]
             pdisp = np.hypot(fx1 - px0, fy1 - py0)
             ferr = np.hypot(fx1 - px1, fy1 - py1)
             floor = below & (Pf[:, 2] > 0) & (ferr <= pc.floor_tol_px + pc.floor_tol_rel * pdisp)
             floor |= ok & (height < pc.floor_height_m)
-            with np.errstate(invalid="ignore"):
-                xy = cam.camera_to_robot(P1)[:, :2]
+            xy = cam.camera_to_robot(P1)[:, :2]
         tick("depth_ms")
         # an obstacle needs a depth good to a few per cent. The gate on the least radial flow
         # lets through the far points that noise lengthened (never those it shortened), and
@@ -297,8 +327,7 @@ class DepthStage:
         # obstacle points with less than 3 px of radial flow were 15 % or more too near.
         sure = np.zeros(n, bool)
         if n and foe.source != "none" and Tz > 1e-6:
-            with np.errstate(invalid="ignore"):
-                sure = radial * gain * pc.obstacle_max_rel_error >= pc.flow_noise_px
+            sure = radial * gain * pc.obstacle_max_rel_error >= pc.flow_noise_px
         obstacle = valid & ~floor & (height <= pc.max_obstacle_height_m) & sure
         ux1, uy1 = field.x1, field.y1
         return DepthResult(n, ux1, uy1, du, dv, valid, np.where(valid, depth, np.nan), ttc, weight,
