@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotapp.perception.arrays import stack_columns
 from robotapp.perception.camera import CameraModel
 from robotapp.perception.stopwatch import Stopwatch
 from robotapp.perception.trackers import FlowField
@@ -73,15 +74,6 @@ def normalised_points(cam: CameraModel, field: FlowField) -> tuple[np.ndarray, n
     return x0, y0, rays1
 
 
-def _columns(*cols: np.ndarray) -> np.ndarray:
-    """np.stack(cols, axis=1) for a few 1-d arrays: the same array, at a fraction of
-    np.stack's cost on the ~100 vectors of a frame."""
-    out = np.empty((cols[0].size, len(cols)))
-    for j, col in enumerate(cols):
-        out[:, j] = col
-    return out
-
-
 def derotate(rays1: np.ndarray, R_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Remove the rotation: the newest-frame rays re-projected as if the camera had kept its
     base-frame orientation (normalised coords x1, y1). The caller ignores division warnings."""
@@ -101,14 +93,19 @@ def structure_tensor(gray: np.ndarray, x_px: np.ndarray, y_px: np.ndarray, half:
     xi = np.clip(np.round(x_px).astype(np.int64), r, w - 1 - r)
     yi = np.clip(np.round(y_px).astype(np.int64), r, h - 1 - r)
     off = np.arange(-r, r + 1)
-    patch = gray[(yi[:, None, None] + off[None, :, None]), (xi[:, None, None] + off[None, None, :])].astype(np.float32)
+    # one gather by flat index (the same pixels as gray[rows, cols], a cheaper indexing path)
+    flat = (yi * w + xi)[:, None, None] + (off[:, None] * w + off[None, :])[None]
+    patch = np.take(gray, flat).astype(np.float32)
     gx = patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2]
     gy = patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1]
-    out = np.stack([(gx * gx).sum(axis=(1, 2)), (gx * gy).sum(axis=(1, 2)), (gy * gy).sum(axis=(1, 2))], axis=1).astype(np.float64)
+    out = stack_columns((gx * gx).sum(axis=(1, 2)), (gx * gy).sum(axis=(1, 2)), (gy * gy).sum(axis=(1, 2))).astype(np.float64)
     tr = out[:, 0] + out[:, 2]
     ok = tr > 1e-6
-    out[ok] /= tr[ok, None]
-    out[~ok] = (0.5, 0.0, 0.5)
+    if ok.all():                  # the usual case: no masked copies
+        out /= tr[:, None]
+    else:
+        out[ok] /= tr[ok, None]
+        out[~ok] = (0.5, 0.0, 0.5)
     return out
 
 
@@ -303,7 +300,7 @@ class DepthStage:
             gain = np.sqrt(np.clip(a, 1e-3, 1.0) / 0.5)           # radial noise ~ flow noise / sqrt(2a)
             weight = weight * d0 ** 2 / (d0 ** 2 + pc.foe_soft_px ** 2) * np.clip(radial * gain / (4 * pc.flow_noise_px), 0, 1)
             # 3D point now (base orientation, relative to the newest camera), then the newest camera's frame
-            P = _columns(Zp * x1, Zp * y1, Zp)
+            P = stack_columns(Zp * x1, Zp * y1, Zp)
             P1 = P @ R_c                                     # = (R_c^T P^T)^T
             height = cam.height_m - P @ cam.down_c
             depth = P1[:, 2]
@@ -313,7 +310,7 @@ class DepthStage:
             # the floor's flow, predicted from the camera height, pitch and egomotion
             zf = cam.floor_depth(x0, y0)
             below = np.isfinite(zf)
-            Pf = _columns(zf * x0 - T_c[0], zf * y0 - T_c[1], zf - T_c[2])
+            Pf = stack_columns(zf * x0 - T_c[0], zf * y0 - T_c[1], zf - T_c[2])
             fx1, fy1 = f * Pf[:, 0] / Pf[:, 2], f * Pf[:, 1] / Pf[:, 2]
             pdisp = np.hypot(fx1 - px0, fy1 - py0)
             ferr = np.hypot(fx1 - px1, fy1 - py1)

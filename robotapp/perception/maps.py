@@ -10,13 +10,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotapp.perception.arrays import stack_columns
+
 
 def floor_in_view(cam, xy_robot_m: np.ndarray, margin: float = 0.05) -> np.ndarray:
     """Which robot-frame floor points the camera sees (pinhole projection, the image shrunk
     by `margin` of its size on every side so that lens distortion at the edges cannot make a
     point count as seen that is not). An obstacle whose foot is out of view may still show
     its top, but then it is kept rather than forgotten: the safe side."""
-    P_r = np.column_stack([xy_robot_m, np.zeros(len(xy_robot_m))])
+    P_r = np.zeros((len(xy_robot_m), 3))
+    P_r[:, :2] = xy_robot_m
     P_c = (P_r - cam.mount_m) @ cam.R_rc
     with np.errstate(divide="ignore", invalid="ignore"):
         u = cam.fx * P_c[:, 0] / P_c[:, 2] + cam.cx
@@ -67,21 +70,23 @@ class ObstacleMemory:
             return
         keys = self._keys(xy_odom)
         ukeys, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
-        mean = np.zeros((ukeys.size, 2))
-        np.add.at(mean, inv, xy_odom)
+        # the per-cell sums in point order, as np.add.at adds them (the same bits), by bincount
+        mean = stack_columns(np.bincount(inv, xy_odom[:, 0], ukeys.size), np.bincount(inv, xy_odom[:, 1], ukeys.size))
         mean /= cnt[:, None]
-        for k, m in zip(ukeys.tolist(), mean):
+        # a few dozen cells a frame: Python floats, not 2-element arrays (the same operations)
+        for k, (mx, my) in zip(ukeys.tolist(), mean.tolist()):
             j = self._slot.get(k)
-            if j is not None and np.isfinite(self.xy[j, 0]):
-                self.xy[j] += 0.3 * (m - self.xy[j])
+            if j is not None and math.isfinite(self.xy[j, 0]):
+                x, y = self.xy[j].tolist()
+                self.xy[j] = (x + 0.3 * (mx - x), y + 0.3 * (my - y))
                 self.frames[j] = max(self.frames[j] + 1, self.settled_frames if certain else 0)
                 self.t_ns[j] = t_ns
                 continue
             j = self._i
             self._i = (self._i + 1) % self.capacity
-            if np.isfinite(self.xy[j, 0]):
+            if math.isfinite(self.xy[j, 0]):
                 self._slot.pop(int(self.key[j]), None)
-            self.xy[j] = m
+            self.xy[j] = (mx, my)
             self.frames[j] = self.settled_frames if certain else 1
             self.t_ns[j] = t_ns
             self.key[j] = k
@@ -135,14 +140,14 @@ class ObstacleMemory:
 def to_odom(xy_robot: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
     x, y, psi = pose
     c, s = math.cos(psi), math.sin(psi)
-    return np.stack([x + c * xy_robot[:, 0] - s * xy_robot[:, 1], y + s * xy_robot[:, 0] + c * xy_robot[:, 1]], axis=1)
+    return stack_columns(x + c * xy_robot[:, 0] - s * xy_robot[:, 1], y + s * xy_robot[:, 0] + c * xy_robot[:, 1])
 
 
 def to_robot(xy_odom: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
     x, y, psi = pose
     c, s = math.cos(psi), math.sin(psi)
     dx, dy = xy_odom[:, 0] - x, xy_odom[:, 1] - y
-    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
+    return stack_columns(c * dx + s * dy, -s * dx + c * dy)
 
 
 @dataclass(eq=False)
@@ -177,8 +182,11 @@ def safety_histogram(points: np.ndarray, columns: int, span_rad: float, max_rang
         inside = (np.abs(ang) < span_rad / 2) & (points[:, 0] > 0) & (r < max_range_m)
         ang, r = ang[inside], r[inside]
         col = np.clip(((ang + span_rad / 2) / span_rad * columns).astype(int), 0, columns - 1)
-        counts, _, _ = np.histogram2d(r, col, bins=(depth_edges, np.arange(columns + 1)))
-        counts = counts.astype(np.int32)
+        # np.histogram2d(r, col, bins=(depth_edges, arange(columns + 1))) by its own rule
+        # (searchsorted, right side; no r reaches the last edge) without its generic overhead
+        row = np.searchsorted(depth_edges, r, side="right") - 1
+        counts = np.bincount(row * columns + col, minlength=depth_bins * columns)
+        counts = counts.reshape(depth_bins, columns).astype(np.int32)
         # k-th nearest per column: a lone bad vector does not close a column
         order = np.lexsort((r, col))
         c_sorted, r_sorted = col[order], r[order]

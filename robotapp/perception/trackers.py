@@ -40,6 +40,15 @@ class FlowField:
         return cls(z, z, z, z, z, t0_ns, t1_ns)
 
 
+def _median(a: np.ndarray) -> float:
+    """np.median of a non-empty 1-d array without nan, by its definition (the middle value,
+    or the mean of the middle two): the same value without np.median's generic machinery,
+    a large share of the tracker's own time."""
+    s = np.sort(a)
+    m = s.size // 2
+    return float(s[m] if s.size % 2 else (s[m - 1] + s[m]) / 2)
+
+
 class SeedTracker:
     """The flow core of issue 3. Imported lazily: perception must load without it.
 
@@ -97,7 +106,7 @@ class SeedTracker:
             good = np.zeros_like(ok)
             good[np.nonzero(ok)[0]] = np.nan_to_num(fb, nan=np.inf) <= self.fb_max_px
             ok = good
-        scale = float(np.median(q[ok])) if ok.any() else 1.0
+        scale = _median(q[ok]) if ok.any() else 1.0
         return FlowField(x[ok], y[ok], x1[ok], y1[ok], np.minimum(q[ok] / max(scale, 1.0), 3.0), prev[1], t_ns)
 
 
