@@ -56,6 +56,7 @@ class Egomotion:
         self._ring_t = np.zeros(self.RING, np.int64)
         self._ring_pose = np.zeros((self.RING, 3))
         self._n = 0
+        self._poses: dict[int, tuple[float, float, float]] = {}   # pose_at's answers since the last sample
 
     @property
     def heading_rad(self) -> float:
@@ -66,6 +67,7 @@ class Egomotion:
         self._ring_t[i] = t_ns
         self._ring_pose[i] = (self.x_m, self.y_m, self.cf.heading_rad)
         self._n += 1
+        self._poses.clear()
 
     def update(self, enc: EncoderSample | None, gyro: GyroSample | None) -> None:
         """Feed the tick's newest samples; a repeated encoder sample (same seq) is ignored."""
@@ -98,7 +100,14 @@ class Egomotion:
 
     def pose_at(self, t_ns: int) -> tuple[float, float, float]:
         """Pose at t_ns: interpolated within the ring, extrapolated (constant v, omega) past
-        its newest sample, the oldest kept pose before it."""
+        its newest sample, the oldest kept pose before it. Several stages ask for the same
+        instants (a frame's, its base frame's) between two samples: each is computed once."""
+        pose = self._poses.get(t_ns)
+        if pose is None:
+            pose = self._poses[t_ns] = self._pose_at(t_ns)
+        return pose
+
+    def _pose_at(self, t_ns: int) -> tuple[float, float, float]:
         n = min(self._n, self.RING)
         if n == 0:
             return (0.0, 0.0, 0.0)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotapp.perception.arrays import stack_columns
+
 log = logging.getLogger("robotapp.perception")
 
 
@@ -90,24 +92,25 @@ class SeedTracker:
             # a match that does not return to where it started is dropped. The core takes
             # integer points, so the round trip is compared after the rounding shift.
             h, w = gray.shape
-            pts = np.stack([np.clip(np.round(x1[ok]), 0, w - 1), np.clip(np.round(y1[ok]), 0, h - 1)], axis=1).astype(np.int32)
+            x1_ok, y1_ok = x1[ok], y1[ok]
+            pts = stack_columns(np.clip(np.round(x1_ok), 0, w - 1), np.clip(np.round(y1_ok), 0, h - 1)).astype(np.int32)
             b = self.core.compute(gray, prev[0], points=pts)
             bu, bv = np.full(len(pts), np.nan), np.full(len(pts), np.nan)
             if len(b.x):                       # match the returned vectors to the points asked for
                 bkey = np.asarray(b.y, np.int64) * w + np.asarray(b.x, np.int64)
                 order = np.argsort(bkey)
                 pkey = pts[:, 1].astype(np.int64) * w + pts[:, 0]
-                j = np.clip(np.searchsorted(bkey[order], pkey), 0, len(order) - 1)
-                hit = bkey[order][j] == pkey
+                bkey_sorted = bkey[order]
+                j = np.clip(np.searchsorted(bkey_sorted, pkey), 0, len(order) - 1)
+                hit = bkey_sorted[j] == pkey
                 bu[hit] = np.asarray(b.u, np.float64)[order][j[hit]]
                 bv[hit] = np.asarray(b.v, np.float64)[order][j[hit]]
             with np.errstate(invalid="ignore"):
-                fb = np.hypot(x1[ok] + bu - x[ok], y1[ok] + bv - y[ok])
-            good = np.zeros_like(ok)
-            good[np.nonzero(ok)[0]] = np.nan_to_num(fb, nan=np.inf) <= self.fb_max_px
-            ok = good
-        scale = _median(q[ok]) if ok.any() else 1.0
-        return FlowField(x[ok], y[ok], x1[ok], y1[ok], np.minimum(q[ok] / max(scale, 1.0), 3.0), prev[1], t_ns)
+                fb = np.hypot(x1_ok + bu - x[ok], y1_ok + bv - y[ok])
+                ok[ok] = fb <= self.fb_max_px      # nan (no vector came back) compares False: dropped
+        q_ok = q[ok]
+        scale = _median(q_ok) if q_ok.size else 1.0
+        return FlowField(x[ok], y[ok], x1[ok], y1[ok], np.minimum(q_ok / max(scale, 1.0), 3.0), prev[1], t_ns)
 
 
 def _grid_fast(gray: np.ndarray, mask: np.ndarray, want: int, threshold: int, grid: int) -> np.ndarray:
