@@ -13,7 +13,11 @@ there yet (at most the stage's timeout). So the result is one frame late whateve
 machine does, and on the sim's virtual clock a run gives the same result in every run of the
 same scenario. The child holds the stage object and its state (the detector's history of
 frames and its tracks, the estimator's key frame and filters); the pipe carries the
-arguments of each call and its return value, pickled (a QVGA frame is 77 kB).
+arguments of each call and its return value, pickled (a QVGA frame is 77 kB). A call is
+sent by a thread of the worker's own: the people detector's two frames are more than a
+pipe's buffer, so the write blocks until the child has read them, and on a busy machine the
+child may not run for a millisecond or more; the loop's thread must not wait for that (it
+was 1.2-1.8 ms a tick in soak-hall's profile, as much as the flow core).
 
 A child that dies, hangs past the timeout or raises is a WorkerError of the stage's role:
 RestartingWorker drops it and starts a new one after a doubling backoff (on the frames'
@@ -23,7 +27,9 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import queue
 import signal
+import threading
 import weakref
 from typing import Any, Callable
 
@@ -84,11 +90,40 @@ def _child_main(conn, factory, args) -> None:
         conn.send(("result", out))
 
 
-def _close(proc, conn) -> None:
-    try:
-        conn.send(("close",))
-    except (OSError, ValueError):
-        pass
+class _Sender:
+    """The worker's messages, sent in order from a thread of their own (see the module's doc).
+    A failed send is kept in `error` for the caller's next take or submit."""
+
+    def __init__(self, conn, role: str):
+        self._conn = conn
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._run, name=f"{role}-send", daemon=True)
+        self._thread.start()
+
+    def send(self, msg) -> None:
+        self._queue.put(msg)
+
+    def _run(self) -> None:
+        while True:
+            msg = self._queue.get()
+            if msg is None:
+                return
+            try:
+                self._conn.send(msg)
+            except (OSError, ValueError) as exc:
+                self.error = exc
+                return
+
+    def stop(self, timeout_s: float) -> None:
+        """Send what is queued, then end the thread."""
+        self._queue.put(None)
+        self._thread.join(timeout_s)
+
+
+def _close(proc, conn, sender: _Sender) -> None:
+    sender.send(("close",))
+    sender.stop(CLOSE_WAIT_S)
     proc.join(CLOSE_WAIT_S)
     if proc.is_alive():
         proc.kill()
@@ -107,8 +142,9 @@ class StageWorker:
         self._proc = ctx.Process(target=_child_main, args=(child, factory, args), name=role, daemon=True)
         self._proc.start()
         child.close()
+        self._sender = _Sender(self._conn, role)
         # a worker nobody closed (a robot dropped without close()) still ends with it
-        self._finalizer = weakref.finalize(self, _close, self._proc, self._conn)
+        self._finalizer = weakref.finalize(self, _close, self._proc, self._conn, self._sender)
         self.pending = False
         msg = self._recv(START_TIMEOUT_S, "start")
         if msg[0] != "ready":
@@ -125,9 +161,12 @@ class StageWorker:
             raise WorkerError(self.role, f"the process ended during {what} (code {self._proc.exitcode}): {exc}") from None
 
     def _send(self, msg) -> None:
-        try:
-            self._conn.send(msg)
-        except (OSError, ValueError) as exc:
+        self._check_sent()
+        self._sender.send(msg)
+
+    def _check_sent(self) -> None:
+        exc = self._sender.error
+        if exc is not None:
             raise WorkerError(self.role, f"the process is gone (code {self._proc.exitcode}): {exc}") from None
 
     def submit(self, *args, **kwargs) -> None:
@@ -142,6 +181,7 @@ class StageWorker:
             raise RuntimeError("StageWorker.take: nothing submitted")
         self.pending = False
         msg = self._recv(timeout_s, "a call")
+        self._check_sent()
         if msg[0] == "error":
             raise WorkerError(self.role, f"a call failed: {msg[1]}")
         return msg[1]
