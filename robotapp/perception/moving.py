@@ -94,7 +94,7 @@ class MovingParams:
     enabled: bool = setting(True, doc="run moving-object detection")
     flow_method: Literal["dis_ultrafast", "dis_fast", "dis_medium", "farneback"] = setting(
         "dis_fast", doc="dense flow source in the region of interest")
-    dis_finest_scale: int | None = setting(1, doc="DIS: finest pyramid level (0: the work image itself; the fast preset's 2 smears a person's motion ~4 px onto the floor, misplacing its foot); None: the preset's")
+    dis_finest_scale: int | None = setting(1, doc="DIS: finest pyramid level (0: the work image itself; the fast preset's 2 smears a person's motion ~4 px onto the floor, misplacing its foot; 1 smears a person 6 m away, ~12 px wide at scale 0.5, into the background: a head-on walker's expansion reads as a static thing's, 1.2 px for its 2.1 px at its head; column_test needs 0); None: the preset's")
     scale: float = setting(0.5, gt=0.1, le=1.0, doc="work on images resized by this factor (cost)")
     frame_stride: int = setting(3, ge=1, le=10, doc="flow between a frame and the one this many runs before (parallax)")
     run_every: int = setting(2, ge=1, le=10, doc="run the detector on every n-th frame; tracks are carried between (cost)")
@@ -151,6 +151,11 @@ class MovingParams:
     max_object_width_m: float = setting(2.5, gt=0, doc="size prior (monocular): ... and be no wider (people, with their motion smear)")
     flow_blur_px: float = setting(8.0, ge=0, doc="smear of the dense flow across an object's edges (both sides), px of the work image")
     max_moving_fraction: float = setting(1.0, gt=0, le=1, doc="more of the image flagged than this: the egomotion does not fit the image (a bump, a slip), the run's blobs are dropped; off (1.0) by default: a person at arm's length fills 70 % of the view")
+    column_test: bool = setting(False, doc="monocular: per image column, the foot of what stands above the floor contact found by which explains the rows below better, that thing's static-equivalent depth (from its flow over column_window_px rows) or the floor; a thing nearer-looking than its own foot allows is moving (a head-on walker: its flow alone looks like a static thing at the meeting point, and near the horizon the floor test cannot place its foot)")
+    column_window_px: int = setting(32, ge=4, doc="column test: rows above the floor contact its static-equivalent depth is fitted over, px of the full image")
+    column_band_px: int = setting(10, ge=1, doc="column test: the evidence is summed over this many neighbouring columns, px of the full image")
+    column_gain_chi2: float = setting(9.21, gt=0, doc="column test: least evidence (summed d^2 difference) for a foot below the floor contact")
+    column_ratio: float = setting(1.3, ge=1, doc="column test: moving only when the thing looks this many times nearer than its foot's bound (against the flow's smear and model errors)")
     tracker: TrackerParams = field(default_factory=TrackerParams)
 
     def __post_init__(self):
@@ -228,6 +233,8 @@ class Blob:
     position_m: tuple[float, float]
     position_cov_m2: np.ndarray
     mean_d2: float
+    radial_mps: float | None = None      # column test: its radial velocity over the ground (outward +)
+    radial_sigma_mps: float = 0.0
 
 
 @dataclass
@@ -449,6 +456,7 @@ class MovingObjectDetector:
         self._grad_noise_gain = float((kx * kx).sum())
         self._boxes: dict[int, tuple[int, int, int, int]] = {}
         self._pair = None       # the images and flow of the current run, for _refined_contact
+        self._col = None        # the column test's per-column results of the current run, for _blobs
         self._view_wide = 0     # blobs dropped for spanning the view (logged now and then)
         self._history: collections.deque = collections.deque(maxlen=self.p.frame_stride + 1)
 
@@ -651,6 +659,10 @@ class MovingObjectDetector:
             floor_below[:-1] = off_run[:-1] & ~off_floor[1:]
         contact_seen = np.where(floor_below, self._row, -1).max(axis=0)
         contact_row = np.where(contact_seen >= 0, contact_seen, contact_row)
+        col_movers = None
+        self._col = None
+        if p.column_test and known is None:
+            contact_row, col_movers = self._column_test(mu, mv, A, t32, ca, cb, cc, contact_row, motion)
         below = self._row > contact_row[None, :]
         bound_row = np.clip(contact_row + p.contact_margin_px, 0, g.height - 1)
         cols = np.arange(g.width)
@@ -695,6 +707,8 @@ class MovingObjectDetector:
         d2 = np.zeros((g.height, g.width), np.float32)
         d2[roi] = self._gate(roi, mu, mv, ca, cb, cc, A, t32, gens, rho_lo, rho_hi, srho, ends)
         mask = roi & (d2 > np.float32(p.gate_chi2))
+        if col_movers is not None:
+            mask |= col_movers & roi
         mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
         self.debug = dict(d2_floor=d2_floor, off_floor=off_floor, contact_row=contact_row, rho_hi=rho_hi,
@@ -714,7 +728,9 @@ class MovingObjectDetector:
             view_bottom = np.where(above, self._row, -1).max(axis=0)
             self._pair = (gray, base, A, t32, mu, mv)      # for the contact refinement of _blobs
             blobs = self._blobs(mask, d2, kn, rg, rho_contact, d2_floor, contact_row, view_bottom, view)
-        meas = [Measurement(b.position_m, b.position_cov_m2, i) for i, b in enumerate(blobs)]
+        cam_xy = (float(g.mount_m[0]), float(g.mount_m[1]))
+        meas = [Measurement(b.position_m, b.position_cov_m2, i, b.radial_mps, b.radial_sigma_mps, cam_xy)
+                for i, b in enumerate(blobs)]
         tracks = self.tracker.update(meas)
         for tr in tracks:
             if tr.blob_index >= 0:
@@ -723,6 +739,87 @@ class MovingObjectDetector:
         self._boxes = {i: b for i, b in self._boxes.items() if i in live}
         tracks = [dataclasses.replace(tr, bbox_px=self._boxes.get(tr.id)) for tr in tracks]
         return MovingResult(mask=mask, blobs=blobs, tracks=tracks, d2=d2, roi=roi, scale=p.scale)
+
+    def _column_test(self, mu, mv, A, t, ca, cb, cc, contact_row, motion):
+        """The monocular column test (column_test): per column, the static-equivalent inverse
+        depth rho_o of what is seen over column_window_px rows above the floor contact (each
+        pixel's flow along its epipolar line, weighted by its information), then the foot: the
+        row k below the contact maximising the summed evidence (over column_band_px columns)
+        that the rows between move as that thing rather than as the floor. A static thing
+        standing there is no nearer than the floor at its foot; one that looks column_ratio
+        times nearer than that, significantly, is moving: its rows are returned as movers.
+        Returns (contact_row refined where a foot was found, the movers' mask or None)."""
+        p, g = self.p, self.geom
+        H, W = g.height, g.width
+        rho1 = np.float32(0.5)
+        u0, v0, _, _, _ = self._ends(A, t, np.float32(0.0))
+        u1, v1, _, _, _ = self._ends(A, t, rho1)
+        ju, jv = (u1 - u0) / rho1, (v1 - v0) / rho1
+        att = p.attitude_sigma_rad * math.sqrt(max(1, round(motion.dt_s * self.info.fps)))
+        a2 = np.float32((att * g.fy) ** 2)
+        ia, ib, ic, _ = _sym2_inv(ca + a2, cb.copy(), cc + a2)
+        ru, rv = mu - u0, mv - v0
+        info = ia * ju * ju + np.float32(2) * ib * ju * jv + ic * jv * jv          # 1 / sigma_rho^2
+        rho_hat = (ia * ju * ru + ib * (ju * rv + jv * ru) + ic * jv * rv) / np.maximum(info, np.float32(1e-9))
+        info = np.where(self._border, info, np.float32(0))
+        rows = self._row
+        cr = contact_row[None, :]
+        win = int(round(p.column_window_px * p.scale))
+        top = np.maximum(cr - win, 0)
+        in_win = (rows <= cr) & (rows >= top) & self._border
+        w = np.where(in_win, info, np.float32(0))
+        band = max(1, int(round(p.column_band_px * p.scale)))
+        kb = (band, 1)
+        sw = cv2.boxFilter(w.sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        swr = cv2.boxFilter((w * rho_hat).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        rho_o = swr / np.maximum(sw, np.float32(1e-9))
+        # what shifts the whole image alike (a pitch jitter, the turned angle's error) does not
+        # average out over the window: rho_o's sensitivity to a shift of u and of v, per column
+        inv_info = 1.0 / np.maximum(info, np.float32(1e-9))
+        gu = (ia * ju + ib * jv) * inv_info
+        gv = (ib * ju + ic * jv) * inv_info
+        sgu = cv2.boxFilter((w * gu).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        sgv = cv2.boxFilter((w * gv).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        sgu, sgv = sgu / np.maximum(sw, np.float32(1e-9)), sgv / np.maximum(sw, np.float32(1e-9))
+        s_cm2 = (g.fx * motion.yaw_sigma_rad * sgu) ** 2 + (g.fy * att * sgv) ** 2
+        # the evidence per row below the contact: the floor's misfit less the thing's (d^2 along
+        # the epipolar line), summed over the band of columns, each row's share clipped (outliers)
+        rho_f = g.rho_floor32
+        e = info * ((rho_hat - rho_f) ** 2 - (rho_hat - rho_o[None, :]) ** 2)
+        e = np.clip(e, -p.contact_gate_chi2, p.contact_gate_chi2)
+        e = np.where((rows > cr) & self._border & (rho_f > 0), e, np.float32(0)).astype(np.float32)
+        e = cv2.boxFilter(e, -1, kb, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        cum = np.cumsum(e, axis=0)
+        k = np.argmax(cum, axis=0)
+        cols = np.arange(W)
+        gain = cum[k, cols]
+        found = (gain > p.column_gain_chi2) & (k > contact_row)
+        new_contact = np.where(found, k, contact_row)
+        # moving: the thing looks nearer than a static one standing at its foot could be
+        bound_row = np.clip(new_contact + p.contact_margin_px, 0, H - 1)
+        rho_b = rho_f[bound_row, cols] * np.float32(1 + p.contact_tolerance)
+        # the fit's sigma, its pixels' noise correlated over the dense flow's patch (~4 rows)
+        s_o = np.sqrt(4.0 / np.maximum(sw, np.float32(1e-9)) + s_cm2)
+        # the rows between the floor contact and the foot (a walker's legs) must look as near: a
+        # static thing whose window above reads nearer than it is (the flow's bias where it is
+        # small, near the horizon) has its lower rows at its true depth, its foot's
+        low = (rows > cr) & (rows <= new_contact[None, :])
+        il = cv2.boxFilter(np.where(low, info, np.float32(0)).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        ilr = cv2.boxFilter(np.where(low, info * rho_hat, np.float32(0)).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        rho_low = np.where(il > 0, ilr / np.maximum(il, np.float32(1e-9)), np.float32(0))
+        rho_m = np.minimum(rho_o, rho_low)
+        moving = found & (rho_m > p.column_ratio * rho_b) & ((rho_m - rho_b) > math.sqrt(p.gate_chi2) * s_o)
+        # for the blobs: a static thing at rho_o moved by the robot's travel d along the ray as this
+        # one does by d + w dt at its foot's rho_t: w = -(d / dt)(rho_o / rho_t - 1) outward; rho_t
+        # to a row either way, rho_o to its sigma
+        rho_t = rho_f[np.clip(new_contact, 0, H - 1), cols]
+        rho_t_lo = rho_f[np.clip(new_contact - 1, 0, H - 1), cols]
+        self._col = dict(rho_hat=rho_hat, info=info, e=e, contact0=contact_row, moving=moving, contact=new_contact, rho_o=rho_o, s_o=s_o, rho_t=rho_t, rho_t_lo=rho_t_lo,
+                         speed=math.hypot(motion.x_m, motion.y_m) / max(motion.dt_s, 1e-6))
+        if not moving.any():
+            return new_contact, None
+        movers = moving[None, :] & (rows >= top) & (rows <= new_contact[None, :])
+        return new_contact, movers
 
     def _ends(self, A, t, rho):
         """Eq. 1 at inverse depth rho for every pixel: project_fast of R x + rho t."""
@@ -1011,8 +1108,20 @@ class MovingObjectDetector:
             x0, y0 = int(stats[k, cv2.CC_STAT_LEFT]), int(stats[k, cv2.CC_STAT_TOP])
             x1 = x0 + width_px - 1
             y1 = y0 + int(stats[k, cv2.CC_STAT_HEIGHT]) - 1
+            radial = self._radial(xs, ex)
+            if radial is not None:
+                # placed at the foot the column test found (the lower edge of its row), its range
+                # known to that row's floor spread
+                foot = g.floor_point_sub(uc, radial[3])
+                if foot is not None:
+                    fx_, fy_ = foot[0] - cx_, foot[1] - cy_
+                    rf = math.hypot(fx_, fy_)
+                    x = foot[0] + fx_ / rf * p.object_depth_offset_m
+                    y = foot[1] + fy_ / rf * p.object_depth_offset_m
+                s_r = max(s_r, radial[2])
+                cov = J @ np.diag([s_r * s_r, s_b * s_b]) @ J.T
             raw.append(dict(area=area, bbox=(x0, y0, x1, y1), cent=(float(cents[k][0]), float(cents[k][1])),
-                            pos=np.array([x, y]), cov=cov, d2=float(np.mean(d2[ys, xs]))))
+                            pos=np.array([x, y]), cov=cov, d2=float(np.mean(d2[ys, xs])), radial=radial))
         # merge blobs of one object (legs and torso, fragments): union-find on floor distance
         parent = list(range(len(raw)))
 
@@ -1042,12 +1151,45 @@ class MovingObjectDetector:
             cu = sum(wi * b["cent"][0] for wi, b in zip(w, members))
             cv_ = sum(wi * b["cent"][1] for wi, b in zip(w, members))
             md2 = sum(wi * b["d2"] for wi, b in zip(w, members))
+            rad = [b["radial"] for b in members if b["radial"] is not None]
+            radial = None
+            if rad:
+                wr = np.array([1.0 / r[1] ** 2 for r in rad])
+                radial = (float(sum(wi * r[0] for wi, r in zip(wr, rad)) / wr.sum()), float(1.0 / math.sqrt(wr.sum())))
             blobs.append(Blob(area_px=int(round(area * inv * inv)),
                               bbox_px=(int(x0 * inv), int(y0 * inv), int(round((x1 + 1) * inv)) - 1,
                                        int(round((y1 + 1) * inv)) - 1),
                               centroid_px=(cu * inv, cv_ * inv), position_m=(float(pos[0]), float(pos[1])),
-                              position_cov_m2=cov, mean_d2=float(md2)))
+                              position_cov_m2=cov, mean_d2=float(md2),
+                              radial_mps=None if radial is None else radial[0],
+                              radial_sigma_mps=0.0 if radial is None else radial[1]))
         return blobs
+
+    def _radial(self, xs, ex: float):
+        """A blob the column test flagged (most of its columns): its radial velocity over the
+        ground (outward +, m/s), that velocity's sigma, its range's sigma (m) and its foot row
+        (the lower edge of the columns' contact, px of the work image); else None."""
+        c = self._col
+        if c is None:
+            return None
+        cols = np.unique(xs)
+        mv = c["moving"][cols]
+        if np.count_nonzero(mv) < max(2, cols.size // 2):
+            return None
+        cols = cols[mv]
+        rho_o = float(np.median(c["rho_o"][cols]))
+        rho_t = float(np.median(c["rho_t"][cols]))
+        rho_lo = float(np.median(c["rho_t_lo"][cols]))
+        s_o = float(np.median(c["s_o"][cols]))
+        if rho_t <= 0 or rho_lo <= 0:
+            return None
+        d = c["speed"] * max(ex, 0.0)
+        ratio = rho_o / rho_t
+        s_ratio = ratio * math.hypot(s_o / rho_o, (rho_t - rho_lo) / rho_t)
+        w = -d * (ratio - 1.0)
+        s_w = max(d * s_ratio, 0.1)
+        s_range = 0.5 * (1.0 / rho_lo - 1.0 / rho_t)
+        return w, s_w, s_range, float(np.median(c["contact"][cols])) + 0.5
 
     def _refined_contact(self, xs, ys, bottom, seen) -> float | None:
         """The foot of a blob from the two images rather than the dense flow: per column, near

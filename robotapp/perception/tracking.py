@@ -48,10 +48,21 @@ class TrackerParams:
 
 @dataclass(frozen=True)
 class Measurement:
-    """A blob's position in the robot frame with its covariance (2x2, m^2)."""
+    """A blob's position in the robot frame with its covariance (2x2, m^2), and optionally its
+    radial velocity over the ground (along the bearing from bearing_origin_m, outward positive,
+    m/s) with its sigma: the monocular column test measures a head-on walker's that way."""
     position_m: tuple[float, float]
     cov_m2: np.ndarray
     blob_index: int = -1
+    radial_mps: float | None = None
+    radial_sigma_mps: float = 0.0
+    bearing_origin_m: tuple[float, float] = (0.0, 0.0)
+
+    def radial_row(self) -> np.ndarray:
+        """The unit bearing (ex, ey) the radial velocity is measured along."""
+        d = np.asarray(self.position_m, float) - np.asarray(self.bearing_origin_m, float)
+        n = float(np.hypot(*d))
+        return d / n if n > 1e-6 else np.array([1.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -177,10 +188,18 @@ class MultiTracker:
         for i, tr in enumerate(self._tracks):
             if i in assigned:
                 m = measurements[assigned[i]]
-                S = tr.P[:2, :2] + m.cov_m2
-                K = tr.P @ H.T @ np.linalg.inv(S)
-                tr.x = tr.x + K @ (np.asarray(m.position_m) - tr.x[:2])
-                tr.P = (np.eye(4) - K @ H) @ tr.P
+                Hm, z, Rm = H, np.asarray(m.position_m, float), m.cov_m2
+                if m.radial_mps is not None:
+                    # the radial velocity too: one more row, along the bearing
+                    Hm = np.vstack([H, np.concatenate([[0.0, 0.0], m.radial_row()])])
+                    z = np.append(z, m.radial_mps)
+                    Rm = np.zeros((3, 3))
+                    Rm[:2, :2] = m.cov_m2
+                    Rm[2, 2] = m.radial_sigma_mps ** 2
+                S = Hm @ tr.P @ Hm.T + Rm
+                K = tr.P @ Hm.T @ np.linalg.inv(S)
+                tr.x = tr.x + K @ (z - Hm @ tr.x)
+                tr.P = (np.eye(4) - K @ Hm) @ tr.P
                 tr.P = (tr.P + tr.P.T) / 2
                 tr.hits += 1
                 tr.misses = 0
@@ -200,8 +219,14 @@ class MultiTracker:
             P = np.zeros((4, 4))
             P[:2, :2] = m.cov_m2
             P[2, 2] = P[3, 3] = p.initial_speed_sigma_mps ** 2
-            tr = _Filter(self._next_id, np.array([*m.position_m, 0.0, 0.0]), P,
-                         confirmed=False, blob_index=m.blob_index)
+            x0 = np.array([*m.position_m, 0.0, 0.0])
+            if m.radial_mps is not None:
+                # the measured radial velocity updates the prior's (zero, initial_speed_sigma)
+                h = np.concatenate([[0.0, 0.0], m.radial_row()])
+                k = P @ h / (h @ P @ h + m.radial_sigma_mps ** 2)
+                x0 = x0 + k * m.radial_mps
+                P = P - np.outer(k, h @ P)
+            tr = _Filter(self._next_id, x0, P, confirmed=False, blob_index=m.blob_index)
             self._remember(tr, m)
             self._tracks.append(tr)
             self._next_id += 1

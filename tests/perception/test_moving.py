@@ -426,3 +426,53 @@ def test_the_point_gate_equals_the_segment_gate_of_zero_length():
     pick = np.random.default_rng(4).random(rho.shape) < 0.3
     ends = (det._ends(A, t32, rho), det._ends(A, t32, rho))
     assert np.array_equal(det._gate(pick, mu, mv, ca, cb, cc, A, t32, gens, rho, rho.copy(), srho, ends), d2_seg[pick])
+
+
+def _head_on(person, v_mps, params, stop_m=2.5):
+    """The stage on a camera driving at v_mps toward `person`: per detector run, the person's
+    true range and the reported tracks near it (within 0.8 m of its true centre), and the
+    reported tracks elsewhere."""
+    from hal.interfaces import Frame
+    from robotapp.perception.moving_stage import MovingStage
+    world = World(cylinders=[person], backdrop_radius_m=14.0)
+    stage = MovingStage(CAM.info(), CAM.settings(), params)
+    rng = np.random.default_rng(0)
+    runs = []
+    for k in range(400):
+        pose = (v_mps * k * DT, 0.0, 0.0)
+        img = render(world, CAM, k * DT, pose, rng=rng)[0]
+        tracks = stage.process(Frame(int(k * DT * 1e9), k, img), _Ego(v_mps))
+        truth = robot_frame(pose, person.xy_at(k * DT))
+        rng_m = math.hypot(*truth)
+        if stage.ran:
+            near = [t for t in tracks if math.dist(t.position_m, truth) < 0.8]
+            runs.append((rng_m, near, [t for t in tracks if t not in near]))
+        if rng_m < stop_m:
+            break
+    return runs
+
+
+HEAD_ON = MovingParams(dis_finest_scale=0, column_test=True)
+
+
+def test_a_head_on_walker_is_confirmed_with_its_velocity_toward_the_camera_by_the_column_test():
+    """A person walking at 1.3 m/s straight at a camera driving at 0.9 m/s: its flow alone is a
+    static thing's at the meeting point, and near the horizon the floor test cannot place its
+    foot; the column test finds the foot below the floor contact and the thing too near for a
+    static one standing there. Confirmed from 6 m with a velocity toward the camera; not with
+    the test off (the monocular limit the test removes)."""
+    person = Cylinder(9.0, 0.5, vx_mps=-1.3, seed=7)
+    runs = _head_on(person, 0.9, HEAD_ON)
+    first = next((r for r, near, _ in runs if near), None)
+    assert first is not None and first >= 4.5, first
+    conf = [t for r, near, _ in runs if r < first + 1e-9 for t in near]
+    assert all(t.velocity_mps[0] < -0.5 for t in conf[len(conf) // 3:])      # toward, once settled
+    assert sum(len(other) for _, _, other in runs) <= 0.1 * len(runs)
+    off = _head_on(person, 0.9, dataclasses.replace(HEAD_ON, column_test=False), stop_m=4.0)
+    assert not any(near for _, near, _ in off)
+
+
+def test_a_static_cylinder_ahead_is_not_confirmed_by_the_column_test():
+    for y0 in (0.0, 0.5):
+        runs = _head_on(Cylinder(8.0, y0, seed=7), 0.9, HEAD_ON)
+        assert not any(near or other for _, near, other in runs), y0
