@@ -814,7 +814,7 @@ class MovingObjectDetector:
         # to a row either way, rho_o to its sigma
         rho_t = rho_f[np.clip(new_contact, 0, H - 1), cols]
         rho_t_lo = rho_f[np.clip(new_contact - 1, 0, H - 1), cols]
-        self._col = dict(rho_hat=rho_hat, info=info, e=e, contact0=contact_row, moving=moving, contact=new_contact, rho_o=rho_o, s_o=s_o, rho_t=rho_t, rho_t_lo=rho_t_lo,
+        self._col = dict(moving=moving, contact=new_contact, rho_o=rho_o, s_o=s_o, rho_t=rho_t, rho_t_lo=rho_t_lo,
                          speed=math.hypot(motion.x_m, motion.y_m) / max(motion.dt_s, 1e-6))
         if not moving.any():
             return new_contact, None
