@@ -803,7 +803,7 @@ class MovingObjectDetector:
         # the rows between the floor contact and the foot (a walker's legs) must look as near: a
         # static thing whose window above reads nearer than it is (the flow's bias where it is
         # small, near the horizon) has its lower rows at its true depth, its foot's
-        low = (rows > cr) & (rows <= new_contact[None, :])
+        low = (rows > cr) & (rows <= ((contact_row + new_contact) // 2)[None, :])
         il = cv2.boxFilter(np.where(low, info, np.float32(0)).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
         ilr = cv2.boxFilter(np.where(low, info * rho_hat, np.float32(0)).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
         rho_low = np.where(il > 0, ilr / np.maximum(il, np.float32(1e-9)), np.float32(0))
