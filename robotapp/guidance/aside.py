@@ -3,8 +3,9 @@
 Waiting helps against a person crossing the path: they walk on out of it. It does not help
 against one walking straight at the robot: they reach a robot that stands as surely as one
 that walks, and the user, a cane's length behind on the robot's own path, is in their way too.
-So for an oncoming person (a confirmed track whose walk over the ground points at the robot)
-whose line passes nearer than `clear_m` to the robot or to the user, the way the user wants to
+So for an oncoming person (a confirmed track whose walk over the ground points at the robot,
+faster than `oncoming_min_speed_mps` by `speed_sigmas` of its velocity's uncertainty: a track
+just confirmed, or a false one on a wall, knows little of where it goes) whose line passes nearer than `clear_m` to the robot or to the user, the way the user wants to
 go is shifted `offset_deg` to the side away from that line (to `default_side` when the robot
 is on it), for free roving to steer by (it still keeps clear of everything else), until both
 the robot and the user are clear of the line or the person has passed the user. The user is
@@ -32,6 +33,7 @@ class AsideParams:
     oncoming_min_speed_mps: float = setting(0.4, gt=0, doc="a person walking toward the robot at least this fast over the ground is oncoming")
     oncoming_max_angle_deg: float = setting(35.0, gt=0, le=90, doc="... their walk within this of straight at the robot")
     horizon_s: float = setting(8.0, gt=0, doc="... and the meeting within this time")
+    speed_sigmas: float = setting(2.0, ge=0, doc="... that speed toward the robot beyond the least by this many of its sigmas (a track just confirmed knows little of its velocity: no step aside on a guess)")
     clear_m: float = setting(0.8, gt=0, doc="the robot and the user keep this far from an oncoming person's line (centre to centre)")
     user_trail_m: float = setting(1.2, gt=0, doc="the user is this far back along the robot's path (cane and arm)")
     offset_deg: float = setting(45.0, gt=0, le=80, doc="the way on is shifted this far to the side while stepping aside")
@@ -114,8 +116,12 @@ class StepAside:
             if x <= ux_user or r < 1e-6 or speed < p.oncoming_min_speed_mps:
                 self._side.pop(tr.id, None)       # passed the user (or standing): over
                 continue
-            toward = -(vx * x + vy * y) / r       # its speed toward the robot over the ground
-            oncoming = toward >= p.oncoming_min_speed_mps and toward >= cos_max * speed and r / toward <= p.horizon_s
+            bx, by = -x / r, -y / r               # the bearing from it to the robot
+            toward = vx * bx + vy * by            # its speed toward the robot over the ground
+            cov = tr.velocity_cov_m2
+            sigma = math.sqrt(max(0.0, bx * bx * cov[0][0] + 2 * bx * by * cov[0][1] + by * by * cov[1][1]))
+            oncoming = (toward - p.speed_sigmas * sigma >= p.oncoming_min_speed_mps and toward >= cos_max * speed
+                        and r / toward <= p.horizon_s)
             if not (oncoming or tr.id in self._side):
                 continue                          # (once stepped aside from, until it has passed the user)
             ux, uy = vx / speed, vy / speed

@@ -1,6 +1,7 @@
 """Stepping aside for someone walking head-on: the robot and the user behind it leave the
 person's line before the meeting; a crossing, leaving or standing person is not stepped aside
 from (the wait handles those)."""
+import dataclasses
 import math
 
 import numpy as np
@@ -36,6 +37,8 @@ def test_the_default_side_is_the_boards():
     ("passing well beside", _track(6.0, 1.5, -1.3, 0.0)),
     ("too far off in time", _track(15.0, 0.0, -1.3, 0.0)),
     ("not confirmed", _track(6.0, 0.0, -1.3, 0.0, confirmed=False)),
+    # just confirmed, its velocity a guess (sim doorway, 4.4 s: a wall's false track)
+    ("velocity unsure", dataclasses.replace(_track(3.1, -1.7, -1.56, 0.67), velocity_cov_m2=np.diag([1.3, 0.96]) ** 2)),
 ])
 def test_others_are_not_stepped_aside_from(name, track):
     a = StepAside()
