@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 from hal.schema import setting
 
@@ -37,13 +38,9 @@ class AsideParams:
     clear_m: float = setting(0.8, gt=0, doc="the robot and the user keep this far from an oncoming person's line (centre to centre)")
     user_trail_m: float = setting(1.2, gt=0, doc="the user is this far back along the robot's path (cane and arm)")
     offset_deg: float = setting(45.0, gt=0, le=80, doc="the way on is shifted this far to the side while stepping aside")
-    default_side: str = setting("right", doc="the side to step to when the robot is on the person's line: right | left")
+    default_side: Literal["right", "left"] = setting("right", doc="the side to step to when the robot is on the person's line")
     speed_mps: float = setting(0.7, gt=0, doc="top speed while stepping aside")
     path_step_m: float = setting(0.05, gt=0, doc="the robot's path is remembered at this spacing (where the user walks)")
-
-    def __post_init__(self):
-        if self.default_side not in ("right", "left"):
-            raise ValueError(f"aside.default_side: expected right or left, got {self.default_side!r}")
 
 
 def _side_of_line(px: float, py: float, ux: float, uy: float, qx: float, qy: float) -> tuple[float, float]:
