@@ -644,21 +644,24 @@ class MovingObjectDetector:
         else:
             off_run = off_floor
         contact_row = np.where(off_run, self._row, -1).max(axis=0)        # per column, -1: none
-        # a contact is where the floor is seen below something that is not floor: an off-floor
-        # band reaching the view's bottom with no floor below it is no contact when floor is seen
-        # above it (the near floor failing the test as a whole, its flow too large for the dense
-        # method while driving; or a low thing cut by the bottom, floor behind it): the bound
-        # of the pixels above is then the lowest off-floor run that has floor below it
-        if run > 1:
-            on_run = cv2.erode((~off_floor).astype(np.uint8), kernel, anchor=(0, 0),
-                               borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-            floor_below = np.zeros_like(off_run)
-            floor_below[:-1] = off_run[:-1] & on_run[1:]
-        else:
-            floor_below = np.zeros_like(off_run)
-            floor_below[:-1] = off_run[:-1] & ~off_floor[1:]
-        contact_seen = np.where(floor_below, self._row, -1).max(axis=0)
-        contact_row = np.where(contact_seen >= 0, contact_seen, contact_row)
+        if p.column_test:
+            # a contact is where the floor is seen below something that is not floor: an
+            # off-floor band reaching the view's bottom with no floor below it is no contact when
+            # floor is seen above it (the near floor failing the test as a whole, its flow too
+            # large for the dense method while driving; or a low thing cut by the bottom, floor
+            # behind it): the bound of the pixels above is then the lowest off-floor run that
+            # has floor below it. With the column test only: on its own (the default path) it
+            # made a false "person crossing" of corridor's wall, and the robot waited for it
+            if run > 1:
+                on_run = cv2.erode((~off_floor).astype(np.uint8), kernel, anchor=(0, 0),
+                                   borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+                floor_below = np.zeros_like(off_run)
+                floor_below[:-1] = off_run[:-1] & on_run[1:]
+            else:
+                floor_below = np.zeros_like(off_run)
+                floor_below[:-1] = off_run[:-1] & ~off_floor[1:]
+            contact_seen = np.where(floor_below, self._row, -1).max(axis=0)
+            contact_row = np.where(contact_seen >= 0, contact_seen, contact_row)
         col_movers = None
         self._col = None
         if p.column_test and known is None:
