@@ -773,16 +773,20 @@ class MovingObjectDetector:
         w = np.where(in_win, info, np.float32(0))
         band = max(1, int(round(p.column_band_px * p.scale)))
         kb = (band, 1)
-        sw = cv2.boxFilter(w.sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
-        swr = cv2.boxFilter((w * rho_hat).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+
+        def band_sum(x):
+            """Per column, the sum over rows of x, summed over the band of columns around it."""
+            return cv2.boxFilter(x.sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        sw = band_sum(w)
+        swr = band_sum(w * rho_hat)
         rho_o = swr / np.maximum(sw, np.float32(1e-9))
         # what shifts the whole image alike (a pitch jitter, the turned angle's error) does not
         # average out over the window: rho_o's sensitivity to a shift of u and of v, per column
         inv_info = 1.0 / np.maximum(info, np.float32(1e-9))
         gu = (ia * ju + ib * jv) * inv_info
         gv = (ib * ju + ic * jv) * inv_info
-        sgu = cv2.boxFilter((w * gu).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
-        sgv = cv2.boxFilter((w * gv).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        sgu = band_sum(w * gu)
+        sgv = band_sum(w * gv)
         sgu, sgv = sgu / np.maximum(sw, np.float32(1e-9)), sgv / np.maximum(sw, np.float32(1e-9))
         s_cm2 = (g.fx * motion.yaw_sigma_rad * sgu) ** 2 + (g.fy * att * sgv) ** 2
         # the evidence per row below the contact: the floor's misfit less the thing's (d^2 along
@@ -807,8 +811,8 @@ class MovingObjectDetector:
         # static thing whose window above reads nearer than it is (the flow's bias where it is
         # small, near the horizon) has its lower rows at its true depth, its foot's
         low = (rows > cr) & (rows <= ((contact_row + new_contact) // 2)[None, :])
-        il = cv2.boxFilter(np.where(low, info, np.float32(0)).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
-        ilr = cv2.boxFilter(np.where(low, info * rho_hat, np.float32(0)).sum(axis=0, keepdims=True).astype(np.float32), -1, kb, normalize=False)[0]
+        il = band_sum(np.where(low, info, np.float32(0)))
+        ilr = band_sum(np.where(low, info * rho_hat, np.float32(0)))
         rho_low = np.where(il > 0, ilr / np.maximum(il, np.float32(1e-9)), np.float32(0))
         rho_m = np.minimum(rho_o, rho_low)
         moving = found & (rho_m > p.column_ratio * rho_b) & ((rho_m - rho_b) > math.sqrt(p.gate_chi2) * s_o)
