@@ -24,6 +24,9 @@ class FakeSysfsPwm:
         self.history: list[tuple[float, bool, int, int]] = []
         self.violations: list[str] = []
         self._stop = threading.Event()
+        # One poll at a time: a test's own poll() must not see the kernel thread's half-done
+        # unexport (the request taken, the directory not yet removed).
+        self._lock = threading.Lock()
         self._poll_s = poll_s
         self._thread = threading.Thread(target=self._run, name="fake-sysfs-pwm", daemon=True)
         self._thread.start()
@@ -38,6 +41,10 @@ class FakeSysfsPwm:
         return text
 
     def poll(self) -> None:
+        with self._lock:
+            self._poll_locked()
+
+    def _poll_locked(self) -> None:
         exp = self._take("export")
         if exp:
             n = int(exp)
