@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import math
+import statistics
 from dataclasses import dataclass
 from typing import Literal
 
@@ -39,6 +40,7 @@ class AsideParams:
     user_trail_m: float = setting(1.2, gt=0, doc="the user is this far back along the robot's path (cane and arm)")
     offset_deg: float = setting(45.0, gt=0, le=80, doc="the way on is shifted this far to the side while stepping aside")
     default_side: Literal["right", "left"] = setting("right", doc="the side to step to when the robot is on the person's line")
+    side_confidence: float = setting(0.6, ge=0.5, lt=1, doc="... or when the track's side of the line is right with less than this probability (its sideways velocity is that uncertain)")
     speed_mps: float = setting(0.7, gt=0, doc="top speed while stepping aside")
     path_step_m: float = setting(0.05, gt=0, doc="the robot's path is remembered at this spacing (where the user walks)")
 
@@ -61,6 +63,7 @@ class StepAside:
         self._side: dict[int, float] = {}        # track id -> the side chosen for it (kept while it lasts)
         self.active_ids: set[int] = set()        # the tracks stepped aside from this tick
         self.offset_rad = 0.0
+        self._side_z = statistics.NormalDist().inv_cdf(self.p.side_confidence)
 
     def reset(self) -> None:
         self._path.clear()
@@ -126,12 +129,19 @@ class StepAside:
             d_user, _ = _side_of_line(x, y, ux, uy, ux_user, uy_user)
             if min(d_robot, d_user) >= p.clear_m:
                 continue                          # both are out of its way
+            t_meet = r / max(toward, p.oncoming_min_speed_mps)
             side = self._side.get(tr.id)
             if side is None:
-                side = side_robot if d_robot > 0.05 else (-1.0 if p.default_side == "right" else 1.0)
+                # Away from the line only where the track knows well enough which side of it the
+                # robot is: the line's offset at the robot is uncertain by the track's sideways
+                # velocity sigma times the time to meet (a walker first tracked at 5.7 m read
+                # 0.17 +- 0.79 m/s sideways, and the robot stepped into their way). Otherwise
+                # the default side, the one people keep to.
+                sigma_off = t_meet * math.sqrt(max(0.0, by * by * cov[0][0] - 2 * bx * by * cov[0][1] + bx * bx * cov[1][1]))
+                known = d_robot > max(0.05, self._side_z * sigma_off)
+                side = side_robot if known else (-1.0 if p.default_side == "right" else 1.0)
                 self._side[tr.id] = side
             self.active_ids.add(tr.id)
-            t_meet = r / max(toward, p.oncoming_min_speed_mps)
             if best is None or t_meet < best[0]:
                 best = (t_meet, side)
         live = {tr.id for tr in tracks or []}

@@ -17,10 +17,18 @@ DT_NS = 33 * MS
 ORIGIN = (0.0, 0.0, 0.0)
 
 
-@pytest.mark.parametrize("y, side", [(0.0, -1.0), (0.3, -1.0), (-0.3, 1.0)])
-def test_an_oncoming_person_near_the_line_is_stepped_away_from(y, side):
+def _sure(track, sideways_sigma_mps):
+    """The track's velocity sigma across its walk (along it, 0.1 m/s: a walker's pace is soon known)."""
+    return dataclasses.replace(track, velocity_cov_m2=np.diag([0.01, sideways_sigma_mps ** 2]))
+
+
+@pytest.mark.parametrize("y, sigma, side", [(0.0, 0.01, -1.0), (0.3, 0.01, -1.0), (-0.3, 0.01, 1.0),
+                                            # its line 0.3 m right of the robot, give or take 3.6 m at the meeting
+                                            # (a track just confirmed): which side is not known, so the default side
+                                            (-0.3, 0.79, -1.0)])
+def test_an_oncoming_person_near_the_line_is_stepped_away_from(y, sigma, side):
     a = StepAside()
-    off = a.update([_track(6.0, y, -1.3, 0.0)], ORIGIN)
+    off = a.update([_sure(_track(6.0, y, -1.3, 0.0), sigma)], ORIGIN)
     assert off == pytest.approx(side * math.radians(AsideParams().offset_deg))
     assert a.active_ids == {1}
 
