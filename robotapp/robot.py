@@ -92,7 +92,7 @@ class GuideRobot:
         self.guidance = Guidance(config.guide, config.settings("drive"), (cam.width, cam.height), self.interaction)
         self.last_percept = None
         # moving people (issue 6, seed 004): the detector and the yield policy
-        self.moving = MovingStage(hal.camera.info, cam, config.perception.moving)
+        self.moving = MovingStage(hal.camera.info, cam, config.perception.moving, config.perception)
         self.yielding = YieldPolicy(config.guide.yielding, self.interaction)
 
     # ------------------------------------------------------------------ events

@@ -37,10 +37,11 @@ class AsideParams:
     horizon_s: float = setting(8.0, gt=0, doc="... and the meeting within this time")
     speed_sigmas: float = setting(2.0, ge=0, doc="... that speed toward the robot beyond the least by this many of its sigmas (a track just confirmed knows little of its velocity: no step aside on a guess)")
     clear_m: float = setting(0.8, gt=0, doc="the robot and the user keep this far from an oncoming person's line (centre to centre)")
+    line_sigmas: float = setting(1.0, ge=0, doc="... the line's offset less this many of its sigmas (the track's sideways velocity sigma times the time to meet)")
     user_trail_m: float = setting(1.2, gt=0, doc="the user is this far back along the robot's path (cane and arm)")
     offset_deg: float = setting(45.0, gt=0, le=80, doc="the way on is shifted this far to the side while stepping aside")
     default_side: Literal["right", "left"] = setting("right", doc="the side to step to when the robot is on the person's line")
-    side_confidence: float = setting(0.6, ge=0.5, lt=1, doc="... or when the track's side of the line is right with less than this probability (its sideways velocity is that uncertain)")
+    side_confidence: float = setting(0.84, ge=0.5, lt=1, doc="... or when the track's side of the line is right with less than this probability (its sideways velocity is that uncertain)")
     speed_mps: float = setting(0.7, gt=0, doc="top speed while stepping aside")
     path_step_m: float = setting(0.05, gt=0, doc="the robot's path is remembered at this spacing (where the user walks)")
 
@@ -63,11 +64,13 @@ class StepAside:
         self._side: dict[int, float] = {}        # track id -> the side chosen for it (kept while it lasts)
         self.active_ids: set[int] = set()        # the tracks stepped aside from this tick
         self.offset_rad = 0.0
+        self._stepping: float | None = None      # the side of the step aside under way
         self._side_z = statistics.NormalDist().inv_cdf(self.p.side_confidence)
 
     def reset(self) -> None:
         self._path.clear()
         self._side.clear()
+        self._stepping = None
         self.active_ids = set()
         self.offset_rad = 0.0
 
@@ -127,25 +130,29 @@ class StepAside:
             ux, uy = vx / speed, vy / speed
             d_robot, side_robot = _side_of_line(x, y, ux, uy, 0.0, 0.0)
             d_user, _ = _side_of_line(x, y, ux, uy, ux_user, uy_user)
-            if min(d_robot, d_user) >= p.clear_m:
-                continue                          # both are out of its way
             t_meet = r / max(toward, p.oncoming_min_speed_mps)
-            side = self._side.get(tr.id)
+            # the line's offset at the robot is uncertain by the track's sideways velocity sigma
+            # times the time to meet (a walker first tracked at 5.7 m read 0.3 +- 0.97 m/s
+            # sideways: its line "passed" 1.2 m beside the robot, which waited in its way)
+            sigma_off = t_meet * math.sqrt(max(0.0, by * by * cov[0][0] - 2 * bx * by * cov[0][1] + bx * bx * cov[1][1]))
+            if min(d_robot, d_user) - p.line_sigmas * sigma_off >= p.clear_m:
+                continue                          # both are out of its way
+            side = self._side.get(tr.id, self._stepping)
             if side is None:
                 # Away from the line only where the track knows well enough which side of it the
-                # robot is: the line's offset at the robot is uncertain by the track's sideways
-                # velocity sigma times the time to meet (a walker first tracked at 5.7 m read
-                # 0.17 +- 0.79 m/s sideways, and the robot stepped into their way). Otherwise
-                # the default side, the one people keep to.
-                sigma_off = t_meet * math.sqrt(max(0.0, by * by * cov[0][0] - 2 * bx * by * cov[0][1] + bx * bx * cov[1][1]))
+                # robot is; otherwise the default side, the one people keep to.
                 known = d_robot > max(0.05, self._side_z * sigma_off)
                 side = side_robot if known else (-1.0 if p.default_side == "right" else 1.0)
-                self._side[tr.id] = side
+            # one side for the whole step aside: a person's track may be lost and found again
+            # under a new id, or a second one start on them, and a step aside that changes its
+            # side halfway crosses the line it was leaving
+            self._side[tr.id] = side
             self.active_ids.add(tr.id)
             if best is None or t_meet < best[0]:
                 best = (t_meet, side)
         live = {tr.id for tr in tracks or []}
         self._side = {i: s for i, s in self._side.items() if i in live}
+        self._stepping = best[1] if best is not None else None
         if best is not None:
             self.offset_rad = best[1] * math.radians(p.offset_deg)
         return self.offset_rad

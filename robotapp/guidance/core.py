@@ -52,6 +52,7 @@ class Guidance:
         self.goal_heading_rad: float | None = None     # odometry frame
         self.target_heading_rad: float | None = None
         self._spin = False                             # turning on the spot to the goal
+        self._aside_line: tuple[float, float, float] | None = None   # (x, y, heading): the way before a step aside
         self._last_ns: int | None = None
         self._blocked_since: int | None = None
         self._blocked_turned = False
@@ -89,6 +90,7 @@ class Guidance:
         base = self.goal_heading_rad if self.goal_heading_rad is not None else heading_rad
         self.goal_heading_rad = wrap_angle(base + delta)
         self._spin = direction == "around"
+        self._aside_line = None
         self.free.reset()
         self._say(f"turning {direction}", PRIORITY_NAVIGATION, now_ns, "turn")
         self._vibrate("turn", now_ns)
@@ -184,7 +186,7 @@ class Guidance:
                 return self._out(0.0, omega, dt, "turning back before backing off")
             self._unturn_to = None                # turned back (or that turn is not clear): back off now
             self.backing.request()
-        goal_rel = wrap_angle(self.goal_heading_rad + goal_offset_rad - heading)
+        goal_rel = wrap_angle(self.goal_heading_rad + goal_offset_rad + self._rejoin(goal_offset_rad) - heading)
         if self._spin:
             if abs(goal_rel) < math.radians(12):
                 self._spin = False
@@ -240,7 +242,7 @@ class Guidance:
                 self._pending = None
                 self.target_heading_rad = new_target
                 reason = "creeping"
-        if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe) and not goal_offset_rad:
+        if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe) and self._aside_line is None:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._blocked_turned = False
@@ -266,6 +268,27 @@ class Guidance:
             # texture: free.choose returns a clearance of 0 for a heading it has not looked along)
             v = gc.min_speed_mps if room >= gc.creep_room_m - 1e-9 else 0.0
         return self._out(v, omega, dt, reason)
+
+    def _rejoin(self, goal_offset_rad: float) -> float:
+        """Stepping aside is no new way on: the robot returns to the line it walked before (a
+        guide dog does), aiming at it aside_rejoin_m ahead, and the goal does not relax to the
+        step's heading meanwhile (in `sidewalk` it did, and after the step the robot walked its
+        user along the road, 2.2 m to the right). Returns the goal's correction (rad)."""
+        gc = self.gc
+        x, y = self._xy
+        if goal_offset_rad:
+            if self._aside_line is None:
+                self._aside_line = (x, y, self.goal_heading_rad)
+            return 0.0
+        if self._aside_line is None:
+            return 0.0
+        x0, y0, g = self._aside_line
+        off = -math.sin(g) * (x - x0) + math.cos(g) * (y - y0)      # left of the line, m
+        along = math.cos(g) * (x - x0) + math.sin(g) * (y - y0)
+        if abs(off) < gc.aside_rejoin_tolerance_m or along > gc.aside_rejoin_max_m:
+            self._aside_line = None                   # back on it (or it is long gone: walk on from here)
+            return 0.0
+        return -math.atan2(off, gc.aside_rejoin_m)
 
     def _relax_goal(self, heading: float, dt: float) -> None:
         """The way the user wants to go follows the way the building lets them go: when the

@@ -19,7 +19,12 @@ Per new frame (GuideRobot.decide calls `process`):
 - with `worker` the detector runs in a child process (worker.py): a run submitted on its
   frame is taken on the next frame, and its tracks are carried from the run's frame like the
   tracks between runs. A worker that fails (`error`, for the robot's supervisor) is dropped
-  with what it tracked, and a new one starts after a doubling backoff.
+  with what it tracked, and a new one starts after a doubling backoff;
+- with the perception's `[perception.looming]` on, a detector run also runs the looming test
+  (looming.py: someone walking head-on, from ~7 m, which the detector's gate cannot tell from
+  a static thing that far) on that frame and the one `baseline_s` before, in the same worker;
+  its tracker is here, and its confirmed tracks join the detector's where the detector has
+  none on that person.
 """
 from __future__ import annotations
 
@@ -28,13 +33,38 @@ import math
 
 import numpy as np
 
+from robotapp.perception.camera import CameraModel
+from robotapp.perception.looming import LoomingFlow, LoomingGroup, LoomingWatch
 from robotapp.perception.moving import Egomotion, MovingObjectDetector, MovingParams, MovingResult
 from robotapp.perception.tracking import Track
 from robotapp.perception.worker import RestartingWorker, WorkerError
 
 ROLE = "people_detector"           # the role its worker's errors carry (the supervisor's name for it)
 
-__all__ = ["MovingStage", "carry_tracks", "predict_unseen"]
+__all__ = ["MovingStage", "PeopleWatch", "carry_tracks", "predict_unseen"]
+
+
+class PeopleWatch:
+    """What runs on a detector run (in the worker when there is one): the people detector and,
+    when the robot has one, the looming test's flow (looming.py) on the frames it is given."""
+
+    def __init__(self, camera_info, camera_settings, params: MovingParams, perception=None):
+        self.detector = MovingObjectDetector(camera_info, camera_settings, params)
+        self.looming = (LoomingFlow(CameraModel.from_settings(camera_settings), perception, perception.looming)
+                        if perception is not None and perception.looming.enabled else None)
+
+    def reset(self) -> None:
+        self.detector.reset()
+
+    def update(self, gray0, gray, ego: Egomotion, right_gray=None, looming=None
+               ) -> tuple[MovingResult, list[LoomingGroup] | None]:
+        """looming: (base gray, its t_ns, this frame's t_ns, (dx, dy, dyaw) between) or None."""
+        result = self.detector.update(gray0, gray, ego, right_gray=right_gray)
+        groups = None
+        if looming is not None and self.looming is not None:
+            base, t0_ns, t1_ns, motion = looming
+            groups = self.looming.run(base, gray, t0_ns, t1_ns, motion)
+        return result, groups
 
 
 def predict_unseen(track: Track, dt_s: float, dx_m: float, dy_m: float, dyaw_rad: float,
@@ -68,15 +98,21 @@ class MovingStage:
     """One per robot. `process(frame, ego)` -> the confirmed tracks seen at that frame (what is
     reported and scored); `tracks` adds the unseen ones predicted for guidance (predicted_s > 0)."""
 
-    def __init__(self, camera_info, camera_settings, params: MovingParams | None = None):
+    def __init__(self, camera_info, camera_settings, params: MovingParams | None = None, perception=None):
+        """perception: the perception parameters, for the looming test ([perception.looming]);
+        None: no looming test."""
         self.p = params or MovingParams()
-        self.detector: MovingObjectDetector | None = None
+        self.detector: PeopleWatch | None = None
         self.worker: RestartingWorker | None = None
+        args = (camera_info, camera_settings, self.p, perception)
         if self.p.worker and self.p.enabled:
-            self.worker = RestartingWorker(ROLE, MovingObjectDetector, (camera_info, camera_settings, self.p),
-                                           self.p.worker_timeout_s)
+            self.worker = RestartingWorker(ROLE, PeopleWatch, args, self.p.worker_timeout_s)
         else:
-            self.detector = MovingObjectDetector(camera_info, camera_settings, self.p)
+            self.detector = PeopleWatch(*args)
+        lp = perception.looming if perception is not None else None
+        self.looming = (LoomingWatch(lp, (camera_settings.mount_x_m, camera_settings.mount_y_m))
+                        if lp is not None and lp.enabled and self.p.enabled else None)
+        self._looming_run: tuple[int, float] | None = None        # (t_ns, v_mps) of the run that compared frames
         self.stereo = bool(getattr(camera_info, "stereo", False)) and camera_info.baseline_m > 0
         self._last_run: tuple[int, np.ndarray] | None = None     # (t_ns, gray) of the last detector run
         self._last_t_ns: int | None = None
@@ -96,6 +132,9 @@ class MovingStage:
 
     def reset(self) -> None:
         self._reset_detector()
+        if self.looming is not None:
+            self.looming.reset()
+        self._looming_run = None
         self._last_run = None
         self._last_t_ns = None
         self._confirmed = []
@@ -126,13 +165,23 @@ class MovingStage:
         self._last_run = None
         self.seen, self.tracks, self.unseen, self._lost = [], [], [], {}
 
-    def _accept(self, result: MovingResult, t_ns: int) -> None:
+    def _accept(self, out: tuple[MovingResult, list[LoomingGroup] | None], t_ns: int, ego) -> None:
         p = self.p
+        result, groups = out
         self.result = result
         # what is reported: confirmed, not coasting for long, at a walker's speed
-        self._confirmed = [tr for tr in result.confirmed
-                           if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
-                           and tr.range_m <= p.report_max_range_m]
+        confirmed = [tr for tr in result.confirmed
+                     if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
+                     and tr.range_m <= p.report_max_range_m]
+        if self.looming is not None:
+            run, self._looming_run = self._looming_run, None
+            mine = run is not None and run[0] == t_ns        # this run was the looming test's turn
+            found = self.looming.accept((groups or []) if mine else None, t_ns, ego, run[1] if mine else 0.0)
+            # one person, one track: the detector's where it has one (it sees them whole)
+            merge = self.looming.p.detector_merge_m
+            confirmed += [tr for tr in found if tr.misses <= p.report_max_misses and all(
+                math.dist(tr.position_m, d.position_m) > merge for d in confirmed)]
+        self._confirmed = confirmed
         self._confirmed_t_ns = t_ns
 
     def _predict_lost(self, t_ns: int, ego, before: list[Track]) -> None:
@@ -182,10 +231,12 @@ class MovingStage:
                 if not ok:
                     self._forget()
                     return self.seen
-                self._accept(result, self._last_run[0])
+                self._accept(result, self._last_run[0], ego)
         if self._last_t_ns is not None and (t - self._last_t_ns) / 1e9 > p.max_gap_s:
             self.reset()
         self._last_t_ns = t
+        if self.looming is not None:
+            self.looming.push(t, frame.gray)
         if self._last_run is None:
             self._last_run = (t, frame.gray)
             self._since_run = 0
@@ -208,13 +259,21 @@ class MovingStage:
         self._since_run = 0
         self.ran = True
         self.runs += 1
+        looming = None
+        if self.looming is not None:
+            due = self.looming.due(t, ego)
+            if due is not None:
+                base, t0, motion = due
+                self._looming_run = (t, motion[0] / max((t - t0) / 1e9, 1e-6))
+                if base is not None:                  # None: its turn, but the robot stands or turns
+                    looming = (base, t0, t, motion)
         if self.worker is not None:
-            if not self.worker.submit(gray0, frame.gray, ego_run, right_gray=right):
+            if not self.worker.submit(gray0, frame.gray, ego_run, right_gray=right, looming=looming):
                 self._forget()
                 return self.seen
             self.seen = self._carried(t, ego)
         else:
-            self._accept(self.detector.update(gray0, frame.gray, ego_run, right_gray=right), t)
+            self._accept(self.detector.update(gray0, frame.gray, ego_run, right_gray=right, looming=looming), t, ego)
             self.seen = list(self._confirmed)
         self._predict_lost(t, ego, before)
         return self.seen

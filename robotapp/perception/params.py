@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hal.schema import setting
+from robotapp.perception.looming import LoomingParams
 from robotapp.perception.moving import MovingParams
 
 
@@ -91,6 +92,8 @@ class PerceptionConfig:
                                                    "a fault of ground speed (it only slows the robot)")
     # moving objects (seed 004; [perception.moving] of a board file)
     moving: MovingParams = field(default_factory=MovingParams)
+    # someone walking head-on, seen from far ([perception.looming]; looming.py)
+    looming: LoomingParams = field(default_factory=LoomingParams)
 
     def __post_init__(self):
         if self.lk_detector not in ("fast", "gridfast", "orb"):

@@ -44,7 +44,7 @@ RESTART_BACKOFF_S = (1.0, 8.0)  # a failed worker's successor: after 1 s, doubli
 # The fork server imports these once; each worker is then a fork of that clean, single-threaded
 # process (tens of ms), not a fresh interpreter (a second or more), and never a fork of the
 # robot's own process with its threads.
-PRELOAD = ["numpy", "cv2", "robotapp.perception.moving", "robotapp.perception.ground_speed"]
+PRELOAD = ["numpy", "cv2", "robotapp.perception.moving", "robotapp.perception.moving_stage", "robotapp.perception.ground_speed"]
 
 
 class WorkerError(DeviceError):

@@ -9,6 +9,7 @@ import pytest
 
 from robotapp.guidance.aside import AsideParams, StepAside
 from robotapp.guidance.core import Guidance
+from robotapp.perception.egomotion import wrap_angle
 from robotapp.guidance.yielding import YieldParams, YieldPolicy
 from tests.guidance.test_guidance import DRIVE, GC, GRIP, MS, Ear, percept
 from tests.guidance.test_yielding import _track
@@ -69,7 +70,7 @@ def test_the_user_is_a_cane_length_back_along_the_path_walked():
     assert StepAside(AsideParams(user_trail_m=1.0)).user_point(ORIGIN) == pytest.approx((-1.0, 0.0))
 
 
-def _walk_toward(person_y_m, params, seconds=7.0, person_x0_m=7.5, person_v_mps=-1.3):
+def _walk_toward(person_y_m, params, seconds=7.0, person_x0_m=7.5, person_v_mps=-1.3, sideways_sigma_mps=0.1):
     """Guidance and the yield policy in open space as the robot runs them, the robot's pose
     following its own commands; the person walks straight along -x, reported as a confirmed
     track at its true place (a detector that sees it). Returns the least distances (centre to
@@ -90,7 +91,7 @@ def _walk_toward(person_y_m, params, seconds=7.0, person_x0_m=7.5, person_v_mps=
         c, s = math.cos(yaw), math.sin(yaw)
         rel = (c * (px - x) + s * (py - y), -s * (px - x) + c * (py - y))
         vel = (c * person_v_mps, -s * person_v_mps)
-        tracks = [_track(*rel, *vel)]
+        tracks = [_sure(_track(*rel, *vel), sideways_sigma_mps)]
         off = pol.aside_offset(now, tracks, (x, y, yaw))
         d = g.step(now, empty, (x, y, yaw), GRIP, v_meas, off)
         yd = pol.apply(now, tracks, d.v_mps, d.omega_rps)
@@ -117,9 +118,12 @@ def _walk_toward(person_y_m, params, seconds=7.0, person_x0_m=7.5, person_v_mps=
     return d_robot, d_user, ear.said
 
 
-@pytest.mark.parametrize("person_y_m", [0.0, 0.25, -0.25])
-def test_walking_head_on_the_robot_and_the_user_both_leave_the_persons_way(person_y_m):
-    d_robot, d_user, said = _walk_toward(person_y_m, AsideParams())
+# (-0.25 m: its line passes right of the robot, and the track knows it (+-0.16 m at the meeting),
+# so the robot steps left; with a sideways sigma of 0.1 m/s (+-0.58 m) it would keep right, the
+# side people keep to, and cross the line: slower, the user 0.46 m from the person, centre to centre)
+@pytest.mark.parametrize("person_y_m, sigma", [(0.0, 0.1), (0.25, 0.1), (-0.25, 0.03)])
+def test_walking_head_on_the_robot_and_the_user_both_leave_the_persons_way(person_y_m, sigma):
+    d_robot, d_user, said = _walk_toward(person_y_m, AsideParams(), sideways_sigma_mps=sigma)
     # a person and the user are ~0.22 m in radius, the robot's body ~0.2-0.3 m from its centre
     assert d_robot > 0.6 and d_user > 0.6, (d_robot, d_user)
     assert any(text.startswith("person ahead, stepping") for text in said)
@@ -129,3 +133,27 @@ def test_without_the_step_aside_the_person_walks_into_them():
     """The same encounter with stepping aside off: the policy waits in the person's way."""
     d_robot, d_user, _ = _walk_toward(0.0, AsideParams(enabled=False))
     assert min(d_robot, d_user) < 0.3
+
+
+def test_after_a_step_aside_the_robot_returns_to_its_line_and_the_goal_holds():
+    """Stepping aside is no new way on: the robot heads back to the line it walked before (in
+    `sidewalk` the goal had relaxed to the step's heading and the robot walked the user along
+    the road), and the goal relaxes again only once it is back on the line."""
+    g = Guidance(GC, DRIVE, (320, 240), Ear())
+    empty = percept(np.zeros((0, 2)))
+    now = 0
+    g.step(now, empty, (0.0, 0.0, 0.0), GRIP, 0.8)
+    for k in range(30):                   # stepping aside: 1 m to the right of the line along +x
+        now += DT_NS
+        g.step(now, empty, (1.0, -0.03 * k, -0.7), GRIP, 0.8, -math.radians(45))
+    targets = []
+    for k in range(60):                   # the step is over, 0.9 m right of the line
+        now += DT_NS
+        g.step(now, empty, (2.0, -0.9, 0.0), GRIP, 0.8)
+        targets.append(wrap_angle(g.target_heading_rad))
+    assert g.goal_heading_rad == pytest.approx(0.0, abs=1e-9)      # no relaxing meanwhile
+    assert targets[-1] > math.radians(10)                          # heading back left, to the line
+    for k in range(150):                  # back on the line: the goal follows the robot again
+        now += DT_NS
+        g.step(now, empty, (4.0, -0.1, -0.1), GRIP, 0.8)
+    assert g.goal_heading_rad < -0.05

@@ -428,14 +428,15 @@ def test_the_point_gate_equals_the_segment_gate_of_zero_length():
     assert np.array_equal(det._gate(pick, mu, mv, ca, cb, cc, A, t32, gens, rho, rho.copy(), srho, ends), d2_seg[pick])
 
 
-def _head_on(person, v_mps, params, stop_m=2.5):
-    """The stage on a camera driving at v_mps toward `person`: per detector run, the person's
-    true range and the reported tracks near it (within 0.8 m of its true centre), and the
-    reported tracks elsewhere."""
+def _head_on(person, v_mps, params, stop_m=2.5, perception=None, near_m=0.8, keep=lambda track: True):
+    """The stage on a camera driving at v_mps toward `person` (with the looming test when given
+    the perception parameters): per detector run, the person's true range and the reported
+    tracks near it (within near_m of its true centre), and the reported tracks elsewhere
+    (those `keep` picks)."""
     from hal.interfaces import Frame
     from robotapp.perception.moving_stage import MovingStage
     world = World(cylinders=[person], backdrop_radius_m=14.0)
-    stage = MovingStage(CAM.info(), CAM.settings(), params)
+    stage = MovingStage(CAM.info(), CAM.settings(), params, perception)
     rng = np.random.default_rng(0)
     runs = []
     for k in range(400):
@@ -445,7 +446,8 @@ def _head_on(person, v_mps, params, stop_m=2.5):
         truth = robot_frame(pose, person.xy_at(k * DT))
         rng_m = math.hypot(*truth)
         if stage.ran:
-            near = [t for t in tracks if math.dist(t.position_m, truth) < 0.8]
+            tracks = [t for t in tracks if keep(t)]
+            near = [t for t in tracks if math.dist(t.position_m, truth) < near_m]
             runs.append((rng_m, near, [t for t in tracks if t not in near]))
         if rng_m < stop_m:
             break
