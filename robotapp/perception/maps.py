@@ -53,11 +53,19 @@ class ObstacleMemory:
         self._slot: dict[int, int] = {}
         self._i = 0
         self._last_expire_ns: int | None = None
+        # the live cells (x finite), kept as they change: the per-frame calls touch these
+        # few hundred, not all `capacity` slots
+        self._alive = bytearray(capacity)
+        self._live = np.zeros(0, np.intp)          # their slots, ascending (the order a scan finds them)
+        self._robot: tuple | None = None           # (pose, robot-frame points of _live) from expire
 
     def clear(self) -> None:
         self.xy[:] = np.nan
         self.frames[:] = 0
         self._slot.clear()
+        self._alive = bytearray(self.capacity)
+        self._live = np.zeros(0, np.intp)
+        self._robot = None
 
     def _keys(self, xy: np.ndarray) -> np.ndarray:
         ij = np.floor(xy / self.cell_m).astype(np.int64)
@@ -73,24 +81,42 @@ class ObstacleMemory:
         # the per-cell sums in point order, as np.add.at adds them (the same bits), by bincount
         mean = stack_columns(np.bincount(inv, xy_odom[:, 0], ukeys.size), np.bincount(inv, xy_odom[:, 1], ukeys.size))
         mean /= cnt[:, None]
+        self._robot = None
+        alive = self._alive
+        born: list[int] = []              # slots that come alive
+        odd = False                       # a non-finite x written: its slot counts as dead
         # a few dozen cells a frame: Python floats, not 2-element arrays (the same operations)
         for k, (mx, my) in zip(ukeys.tolist(), mean.tolist()):
             j = self._slot.get(k)
-            if j is not None and math.isfinite(self.xy[j, 0]):
+            if j is not None and alive[j]:
                 x, y = self.xy[j].tolist()
-                self.xy[j] = (x + 0.3 * (mx - x), y + 0.3 * (my - y))
+                x = x + 0.3 * (mx - x)
+                self.xy[j] = (x, y + 0.3 * (my - y))
                 self.frames[j] = max(self.frames[j] + 1, self.settled_frames if certain else 0)
                 self.t_ns[j] = t_ns
-                continue
-            j = self._i
-            self._i = (self._i + 1) % self.capacity
-            if math.isfinite(self.xy[j, 0]):
-                self._slot.pop(int(self.key[j]), None)
-            self.xy[j] = (mx, my)
-            self.frames[j] = self.settled_frames if certain else 1
-            self.t_ns[j] = t_ns
-            self.key[j] = k
-            self._slot[k] = j
+            else:
+                j = self._i
+                self._i = (self._i + 1) % self.capacity
+                if alive[j]:
+                    self._slot.pop(int(self.key[j]), None)
+                else:
+                    born.append(j)
+                x = mx
+                self.xy[j] = (mx, my)
+                self.frames[j] = self.settled_frames if certain else 1
+                self.t_ns[j] = t_ns
+                self.key[j] = k
+                self._slot[k] = j
+            if math.isfinite(x):
+                alive[j] = 1
+            else:
+                alive[j] = 0
+                odd = True
+        if odd:
+            self._live = np.flatnonzero(np.frombuffer(alive, np.uint8))
+        elif born:
+            # the born slots were dead, so not in _live: no duplicates
+            self._live = np.sort(np.concatenate((self._live, born)))
 
     def expire(self, now_ns: int, pose: tuple[float, float, float], half_fov_rad: float,
                view_range_m: float, fresh: bool, cam_x_m: float, hold: str = "none",
@@ -101,8 +127,9 @@ class ObstacleMemory:
         ("all": the floor does not move away); in view, people may. `view_fn` (robot-frame
         points -> mask) narrows 'in view' to where the camera really looks: the floor just
         ahead is below the image and cannot be renewed there, so it must not age as if seen."""
-        idx = np.nonzero(np.isfinite(self.xy[:, 0]))[0]
+        idx = self._live
         last, self._last_expire_ns = self._last_expire_ns, now_ns
+        self._robot = None
         if idx.size == 0:
             return
         r = to_robot(self.xy[idx], pose)
@@ -124,17 +151,30 @@ class ObstacleMemory:
                 self._slot.pop(k, None)
             self.xy[gone] = np.nan
             self.frames[gone] = 0
+            alive = self._alive
+            for j in gone.tolist():
+                alive[j] = 0
+            kept = ~dead
+            idx, r = idx[kept], r[kept]
+            self._live = idx
+        # points_robot at this pose takes these rows (to_robot works row by row: the same bits)
+        self._robot = (pose, r)
 
     def points_robot(self, pose: tuple[float, float, float], confirmed: bool = True,
                      settled: bool = False) -> np.ndarray:
         """The remembered obstacle cells (robot frame); only the confirmed ones unless asked,
         only the settled ones if asked."""
-        alive = np.isfinite(self.xy[:, 0])
+        live = self._live
+        sel = None
         if settled:
-            alive &= self.frames >= self.settled_frames
+            sel = self.frames[live] >= self.settled_frames
         elif confirmed:
-            alive &= self.frames >= self.min_frames
-        return to_robot(self.xy[alive], pose)
+            sel = self.frames[live] >= self.min_frames
+        cached = self._robot
+        if cached is not None and cached[0] is pose:
+            r = cached[1]
+            return r.copy() if sel is None else r[sel]
+        return to_robot(self.xy[live] if sel is None else self.xy[live[sel]], pose)
 
 
 def to_odom(xy_robot: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
