@@ -53,7 +53,7 @@ ID_BASE = 1_000_000
 class LoomingParams:
     enabled: bool = setting(True, doc="watch the path ahead for someone walking head-on (the looming test)")
     baseline_s: float = setting(0.4, gt=0, le=1.0, doc="flow between the newest frame and the one this long before")
-    run_every: int = setting(1, ge=1, le=30, doc="run on every n-th run of the people detector (in its worker when it has one)")
+    run_every: int = setting(1, ge=1, le=30, doc="run on every n-th run of the people detector (in its worker when it has one; every other run is too few hits: sidewalk's walker was tracked too late)")
     min_speed_mps: float = setting(0.3, ge=0, doc="only while the robot walks forward at least this fast")
     max_yaw_rad: float = setting(0.15, gt=0, doc="... and turned less than this over the baseline")
     half_width_m: float = setting(1.2, gt=0, doc="the region watched: this far either side of the path ...")
