@@ -72,6 +72,37 @@ def test_the_worker_gives_the_inline_results_one_frame_later(stage):
     assert any(inline.result.confirmed)          # the scene has someone to track
 
 
+def test_the_looming_test_in_the_worker_gives_the_inline_results_one_frame_later():
+    """The looming test's flow runs in the people detector's worker: its groups come back one
+    frame late, the same as inline, and so do the looming tracks (their tracker is here)."""
+    from robotapp.perception.params import PerceptionConfig
+    from tests.perception.test_moving import _Ego as Straight
+    pc, v = PerceptionConfig(), 0.9
+    world = World(cylinders=[Cylinder(10.0, 0.3, vx_mps=-1.3, seed=7)], backdrop_radius_m=14.0)
+    inline = MovingStage(CAM.info(), CAM.settings(), MovingParams(), pc)
+    worker = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=5.0), pc)
+    rng = np.random.default_rng(0)
+    try:
+        pending, compared, found = None, 0, 0
+        for k in range(100):
+            img = render(world, CAM, k * DT, (v * k * DT, 0.0, 0.0), rng=rng)[0]
+            f = Frame(int(round(k * DT * 1e9)), k, img)
+            t_in = inline.process(f, Straight(v))
+            t_w = worker.process(f, Straight(v))
+            assert worker.error is None
+            if pending is not None:
+                groups, tracks = pending
+                assert worker.looming.groups == groups
+                assert [t.id for t in worker.looming.tracks] == [t.id for t in tracks]
+                _same_tracks(t_w, t_in)
+                compared += 1
+                found += bool(groups)
+            pending = (list(inline.looming.groups), list(inline.looming.tracks)) if inline.ran else None
+        assert compared >= 40 and found >= 5, (compared, found)
+    finally:
+        worker.close()
+
+
 def test_tracks_of_a_run_are_carried_from_the_runs_frame(stage):
     frames = list(_frames(12))
     for f in frames:
