@@ -5,10 +5,14 @@ against one walking straight at the robot: they reach a robot that stands as sur
 that walks, and the user, a cane's length behind on the robot's own path, is in their way too.
 So for an oncoming person (a confirmed track whose walk over the ground points at the robot,
 faster than `oncoming_min_speed_mps` by `speed_sigmas` of its velocity's uncertainty: a track
-just confirmed, or a false one on a wall, knows little of where it goes) whose line passes nearer than `clear_m` to the robot or to the user, the way the user wants to
-go is shifted `offset_deg` to the side away from that line (to `default_side` when the robot
-is on it), for free roving to steer by (it still keeps clear of everything else), until both
-the robot and the user are clear of the line or the person has passed the user. The user is
+just confirmed, or a false one on a wall, knows little of where it goes) whose line may pass
+nearer than `clear_m` to the robot or to the user (its offset less `line_sigmas` of its
+uncertainty: the track's sideways velocity sigma times the time to meet), the way the user
+wants to go is shifted `offset_deg` to the side away from that line (to `default_side`, the
+side people keep to, unless the track places the robot on the other side with
+`side_confidence`; one side for the whole step, whatever tracks come and go), for free roving
+to steer by (it still keeps clear of everything else), until both the robot and the user are
+clear of the line or the person has passed the user. The user is
 where the robot was `user_trail_m` back along its path (the sim's user and a real one follow
 the robot's path), so that point has to leave the line too, not just the robot.
 
