@@ -42,7 +42,7 @@ def run_one(method: str, width: int, height: int, frames: int) -> dict | None:
     gc = GuideConfig(flow_method=method)
     guide = Guidance(gc, drive, (width, height))
     cam_settings = dataclasses.replace(base, width=width, height=height)     # same field of view: the lens of `cam`
-    moving = MovingStage(camera_info(cam_settings), cam_settings, pc.moving)
+    moving = MovingStage(camera_info(cam_settings), cam_settings, pc.moving, pc)     # with the looming test, as robots run it
     ground = GroundSpeedEstimator(cam_settings, role="forward")
     _, seq = wall_sequence(cam, 4.0, 1.0, 0.2, frames, 30.0)
     rows = []
