@@ -531,10 +531,12 @@ class GroundSpeedEstimator:
     def _rekey(self, img: np.ndarray, t_ns: int, t_vec: np.ndarray, phi: float) -> None:
         c, s = math.cos(phi), math.sin(phi)
         R = np.array([[c, -s], [s, c]])
-        # Old-key positions -> new-key axes, R^T (p - t) row-wise (as (p - t) @ R, all rows at once).
+        # Old-key positions -> new-key axes, R^T (p - t), all rows at once. Written out rather
+        # than as a matrix product: BLAS kernels differ by CPU (fused multiply-add or not), and
+        # the rows must be what the per-row formula gives on every machine.
         arr = np.array(self._hist, dtype=np.float64).reshape(-1, 3)
-        p = (arr[:, 1:3] - t_vec) @ R
-        hist = collections.deque(zip(arr[:, 0].tolist(), p[:, 0].tolist(), p[:, 1].tolist()),
+        px, py = arr[:, 1] - t_vec[0], arr[:, 2] - t_vec[1]
+        hist = collections.deque(zip(arr[:, 0].tolist(), (c * px + s * py).tolist(), (c * py - s * px).tolist()),
                                  maxlen=self._hist.maxlen)
         if self._v_pred is not None:
             self._v_pred = R.T @ self._v_pred

@@ -308,8 +308,8 @@ def test_a_new_key_re_expresses_the_position_history_as_the_old_per_row_formula(
     img = est._prepare(frame(1, sand_renderer.render(0.01, 0.0)))
     est._rekey(img, frame(1, img).t_ns, t_vec, phi)
     c, s = math.cos(phi), math.sin(phi)
-    R = np.array([[c, -s], [s, c]])
-    want = [(t, *map(float, R.T @ (np.array([x, y]) - t_vec))) for t, x, y in hist]
+    tx, ty = map(float, t_vec)
+    want = [(t, c * (x - tx) + s * (y - ty), c * (y - ty) - s * (x - tx)) for t, x, y in hist]
     assert list(est._hist) == want
     assert est._hist.maxlen == 256
 
