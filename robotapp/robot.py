@@ -304,11 +304,13 @@ class GuideRobot:
             self.mode = Mode.GUIDING
         self.perception.update_motion(snap)
         if snap.new_frame and snap.frame is not None:
-            self.last_percept = self.perception.process(snap.frame)
-            # moving people (issue 6): confirmed tracks of this frame, robot frame (what the sim scores)
-            self.last_percept.tracks = self.moving.process(snap.frame, self.perception.ego)
+            # moving people (issue 6): confirmed tracks of this frame, robot frame (what the sim
+            # scores); first, so that perception knows which pixels its last run saw move
+            tracks = self.moving.process(snap.frame, self.perception.ego)
             if self.moving.error is not None:       # its worker failed: a fault, on the next tick
                 self._command_failed(self.moving.error.device, self.moving.error)
+            self.last_percept = self.perception.process(snap.frame, movers=self.moving.movers(snap.frame.t_ns))
+            self.last_percept.tracks = tracks
         if self.mode != Mode.GUIDING:
             self.guidance.hold()
             return ZERO

@@ -122,6 +122,8 @@ class Person:
     texture: Texture = setting("cloth")
     loop: bool = setting(False, doc="walk the waypoints again and again")
     hidden_outside: bool = setting(False, doc="exist only while walking (appear at start, vanish at the end)")
+    gives_way: bool = setting(False, doc="stop while the robot or the user stands in the way just ahead (a person "
+                              "who looks where they walk; one driven into from the side is still hit)")
     name: str = setting("")
 
     def __post_init__(self):

@@ -19,6 +19,9 @@ from hal.sim.scenario import Fault, Person, Scenario
 
 LOG_PERIOD_NS = 50_000_000
 LOG_MAXLEN = 200_000          # bounded logs: 2.7 h at 20 Hz
+GIVE_WAY_AHEAD_M = 0.4        # a person who gives way stops this far short of touching what is in their way
+GIVE_WAY_CLEAR_M = 0.15       # ... and walk on once it is clear by this much more
+MAX_WAITS = 64                # a person's waits kept exactly (older ones only as their sum)
 HISTORY = 512                 # physics steps kept for interpolation (2.5 s at 5 ms)
 _H_T, _H_X, _H_Y, _H_YAW, _H_AL, _H_AR, _H_WL, _H_WR, _H_V, _H_OM = range(10)
 
@@ -62,10 +65,50 @@ class PersonPath:
         self.total_s = t
         self.start_ns = start_ns
         self.first, self.last = pts[0], pts[-1] if not spec.loop else pts[0]
+        # the times they stood to give way ([start_ns, end_ns], end None while standing): the
+        # path's clock stops meanwhile, so the position stays a function of time
+        self.waits: list[list] = []
+        self._waited_ns = 0          # the waits dropped from that list (bounded), all before its first
+
+    def _path_s(self, t_ns: int) -> float:
+        """Seconds walked along the path by t_ns (its clock less the waits before t_ns)."""
+        waited = self._waited_ns
+        for a, b in self.waits:
+            if a >= t_ns:
+                break
+            waited += (t_ns if b is None else min(b, t_ns)) - a
+        return (t_ns - waited - self.start_ns) / 1e9
+
+    def heading(self, t_ns: int) -> np.ndarray | None:
+        """The unit direction the person walks in at t_ns (None: standing or absent)."""
+        t = self._path_s(t_ns)
+        if t < 0 or (not self.spec.loop and t >= self.total_s):
+            return None
+        if self.spec.loop and self.total_s > 0:
+            t = t % self.total_s
+        for a, b, p, q in self.legs:
+            if a <= t < b:
+                d = q - p
+                n = float(np.hypot(*d))
+                return d / n if n > 0 else None
+        return None
+
+    def give_way(self, t_ns: int, blocked: bool) -> bool:
+        """Stand from t_ns while blocked, walk on when not. Returns whether a wait began."""
+        standing = bool(self.waits) and self.waits[-1][1] is None
+        if blocked and not standing:
+            self.waits.append([t_ns, None])
+            return True
+        if not blocked and standing:
+            self.waits[-1][1] = t_ns
+            if len(self.waits) > MAX_WAITS:        # the oldest are long past: folded into a sum
+                a, b = self.waits.pop(0)
+                self._waited_ns += b - a
+        return False
 
     def position(self, t_ns: int) -> np.ndarray | None:
         """Where the person is at t_ns, or None when absent."""
-        t = (t_ns - self.start_ns) / 1e9
+        t = self._path_s(t_ns)
         if t < 0:
             return None if self.spec.hidden_outside else self.first
         if self.spec.loop and self.total_s > 0:
@@ -78,7 +121,7 @@ class PersonPath:
         return self.last
 
     def done(self, t_ns: int) -> bool:
-        return not self.spec.loop and (t_ns - self.start_ns) / 1e9 >= self.total_s
+        return not self.spec.loop and self._path_s(t_ns) >= self.total_s
 
 
 class World:
@@ -285,6 +328,7 @@ class World:
             self.reached_success_s = self.t_s
             self.event("success-reached")
         self._step_user(dt, people)
+        self._step_people_giving_way()
         self._step_intruders()
         # battery: the computer and sensors, plus the motors by wheel speed
         self.power_w = self.idle_w + self.motor_w_per_rps * (abs(wl) + abs(wr))
@@ -340,6 +384,33 @@ class World:
         if not cs:
             return np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int32), np.zeros(0)
         return np.array(cs), np.array(rs), np.array(ids, np.int32), np.array(hs)
+
+    def _step_people_giving_way(self) -> None:
+        """People with gives_way stand while the robot's body or the user is in their way: ahead
+        of them within GIVE_WAY_AHEAD_M of touching, across less than both their widths."""
+        half_w = self.drive.footprint_width_m / 2
+        half_l = self.drive.footprint_length_m / 2
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        fx, fy = self.x + c * self.footprint_offset_m, self.y + s * self.footprint_offset_m
+        bodies = [((fx, fy), math.hypot(half_w, half_l)), (self.user_xy, self.sc.user.radius_m)]
+        for p in self.people:
+            if not p.spec.gives_way:
+                continue
+            # (standing to give way, their path's clock stands on the leg they walk)
+            pos, h = p.position(self.t_ns), p.heading(self.t_ns)
+            if pos is None or h is None:
+                continue
+            # standing, they walk on once the way is clear by a margin (no step-by-step inching)
+            margin = GIVE_WAY_CLEAR_M if p.waits and p.waits[-1][1] is None else 0.0
+            blocked = False
+            for (bx, by), br in bodies:
+                rx, ry = bx - pos[0], by - pos[1]
+                along, across = rx * h[0] + ry * h[1], abs(rx * h[1] - ry * h[0])
+                reach = p.radius_m + br
+                if 0 < along <= reach + GIVE_WAY_AHEAD_M + margin and across < reach + margin:
+                    blocked = True
+            if p.give_way(self.t_ns, blocked):
+                self.event("person-gives-way", person=p.pid - PERSON_ID0)
 
     def people_for_render(self, t_ns: int) -> People:
         c, r, ids, h = self._people_now(t_ns)

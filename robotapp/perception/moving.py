@@ -245,6 +245,11 @@ class MovingResult:
     d2: np.ndarray | None = None     # Mahalanobis distance per pixel of the roi (work resolution; 0 elsewhere)
     roi: np.ndarray | None = None    # bool, region of interest
     scale: float = 1.0
+    # per work column, where the scene fitted the egomotion (None where it did not): the row of
+    # the floor contact (-1: none) and the inverse depth (1/m) of the nearest a pixel above it can
+    # be (the ground-contact bound): what the static obstacle pipeline checks its movers against
+    contact_row: np.ndarray | None = None
+    near_rho: np.ndarray | None = None
 
     @property
     def confirmed(self) -> list[Track]:
@@ -718,7 +723,8 @@ class MovingObjectDetector:
                           flow=flow, cov=(ca, cb, cc))
         kn = known if known is not None else np.zeros((g.height, g.width), bool)
         rg = rho_g if rho_g is not None else np.full((g.height, g.width), np.nan, np.float32)
-        if np.count_nonzero(mask) > p.max_moving_fraction * np.count_nonzero(self._border):
+        fits = np.count_nonzero(mask) <= p.max_moving_fraction * np.count_nonzero(self._border)
+        if not fits:
             blobs = []            # the image does not fit the egomotion: no detections this run
         else:
             # per column, the lowest row the view can show a moving object in: the border, the
@@ -741,7 +747,9 @@ class MovingObjectDetector:
         live = {tr.id for tr in tracks}
         self._boxes = {i: b for i, b in self._boxes.items() if i in live}
         tracks = [dataclasses.replace(tr, bbox_px=self._boxes.get(tr.id)) for tr in tracks]
-        return MovingResult(mask=mask, blobs=blobs, tracks=tracks, d2=d2, roi=roi, scale=p.scale)
+        return MovingResult(mask=mask, blobs=blobs, tracks=tracks, d2=d2, roi=roi, scale=p.scale,
+                            contact_row=contact_row.astype(np.int16) if fits else None,
+                            near_rho=rho_bound if fits else None)
 
     def _column_test(self, mu, mv, A, t, ca, cb, cc, contact_row, motion):
         """The monocular column test (column_test): per column, the static-equivalent inverse

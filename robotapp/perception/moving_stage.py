@@ -121,6 +121,7 @@ class MovingStage:
         self._confirmed: list[Track] = []                         # at _confirmed_t_ns
         self._confirmed_t_ns: int | None = None
         self.result: MovingResult | None = None                   # the last run's result
+        self.result_t_ns: int | None = None                       # ... its frame's time
         self.seen: list[Track] = []                               # reported: confirmed, at the last frame's time
         self.tracks: list[Track] = []                             # for guidance: seen + unseen (predicted_s > 0)
         # confirmed tracks no longer reported (they left the view, or the detector lost them):
@@ -162,13 +163,14 @@ class MovingStage:
     def _forget(self) -> None:
         """The worker failed: what it tracked is gone with it."""
         self._confirmed, self._confirmed_t_ns = [], None
+        self.result, self.result_t_ns = None, None
         self._last_run = None
         self.seen, self.tracks, self.unseen, self._lost = [], [], [], {}
 
     def _accept(self, out: tuple[MovingResult, list[LoomingGroup] | None], t_ns: int, ego) -> None:
         p = self.p
         result, groups = out
-        self.result = result
+        self.result, self.result_t_ns = result, t_ns
         # what is reported: confirmed, not coasting for long, at a walker's speed
         confirmed = [tr for tr in result.confirmed
                      if tr.misses <= p.report_max_misses and tr.speed_mps <= p.report_max_speed_mps
@@ -183,6 +185,13 @@ class MovingStage:
                 math.dist(tr.position_m, d.position_m) > merge for d in confirmed)]
         self._confirmed = confirmed
         self._confirmed_t_ns = t_ns
+
+    def movers(self, t_ns: int, max_age_s: float = 0.2) -> MovingResult | None:
+        """The last run's result if it is of a frame at most max_age_s before t_ns: which
+        pixels moved (perception's phantom test, movers.py)."""
+        if self.result is None or self.result_t_ns is None or not 0 <= (t_ns - self.result_t_ns) / 1e9 <= max_age_s:
+            return None
+        return self.result
 
     def _predict_lost(self, t_ns: int, ego, before: list[Track]) -> None:
         """Remember the tracks reported before this frame that are not reported now, and

@@ -90,6 +90,11 @@ class PerceptionConfig:
                                         "(worker.py): its estimate of a frame comes on the next tick")
     ground_speed_worker_timeout_s: float = setting(1.0, gt=0, doc="a ground-speed call not answered this long is "
                                                    "a fault of ground speed (it only slows the robot)")
+    # flow vectors on what the people detector saw move (movers.py)
+    mover_veto: bool = setting(True, doc="a vector on a pixel the people detector saw move, far nearer than its column's "
+                               "floor contact allows, is no obstacle (someone crossing far ahead read as a pole in front)")
+    mover_dilate_px: int = setting(2, ge=0, le=10, doc="... the detector's moving pixels grown by this many of its own pixels")
+    mover_depth_ratio: float = setting(2.0, gt=1, doc="... nearer than its column's floor contact allows by this factor")
     # moving objects (seed 004; [perception.moving] of a board file)
     moving: MovingParams = field(default_factory=MovingParams)
     # someone walking head-on, seen from far ([perception.looming]; looming.py)

@@ -16,6 +16,7 @@ from robotapp.perception.depth import DepthResult, DepthStage, FoeEstimate, stru
 from robotapp.perception.egomotion import Egomotion
 from robotapp.perception.maps import (ObstacleMemory, SafetyHistogram, floor_in_view, obstacle_map, safety_histogram,
                                       to_odom)
+from robotapp.perception.movers import phantom_movers
 from robotapp.perception.stopwatch import Stopwatch
 from robotapp.perception.trackers import make_tracker
 
@@ -107,7 +108,8 @@ class Perception:
     def pose_now(self, t_ns: int) -> tuple[float, float, float]:
         return self.ego.pose_at(t_ns)
 
-    def process(self, frame: Frame, timings: dict | None = None) -> Percept:
+    def process(self, frame: Frame, timings: dict | None = None, movers=None) -> Percept:
+        """movers: the people detector's last MovingResult, or None (movers.py)."""
         pc, cam = self.pc, self.cam
         tm: dict = {} if timings is None else timings
         watch = Stopwatch(tm)
@@ -143,6 +145,8 @@ class Perception:
         R_c, T_c = cam.relative_motion(dx, dy, dyaw)
         trust = forward and speed >= pc.min_depth_speed_mps
         res = self.depth.run(fld, R_c, T_c, trust, watch)
+        if pc.mover_veto and movers is not None:
+            res.obstacle &= ~self._phantoms(res, movers)
         obst = res.xy_robot_m[res.obstacle]
         if trust:
             self.memory.add(to_odom(obst, pose), frame.t_ns)
@@ -172,6 +176,16 @@ class Perception:
         p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
         self.last = p
         return p
+
+    def _phantoms(self, res, movers) -> np.ndarray:
+        """The obstacle vectors that are phantoms of what moves (movers.py)."""
+        pc = self.pc
+        ob = np.nonzero(res.obstacle)[0]
+        out = np.zeros(res.n, bool)
+        if ob.size:
+            out[ob] = phantom_movers(movers, res.x1_px[ob], res.y1_px[ob], res.depth_m[ob], pc.mover_dilate_px,
+                                     pc.mover_depth_ratio)
+        return out
 
     def _max_span(self, t_ns: int) -> int:
         """Frames a two-frame vector may span so that the rotation it carries stays within the

@@ -115,7 +115,8 @@ def test_foe_robust_least_squares_and_fallback():
     assert r.foe.source == "predicted"
 
 
-def _drive(per, seq, drive, yaw_rate):
+def _drive(per, seq, drive, yaw_rate, movers=None):
+    """movers: the people detector's result given with the last frame (movers.py)."""
     s, prev = 0.0, None
     b = drive.track_width_m / 2
     for k, (t, g, (x, y, yaw)) in enumerate(seq):
@@ -124,7 +125,7 @@ def _drive(per, seq, drive, yaw_rate):
         prev = (x, y)
         per.ego.update(EncoderSample(t, k + 1, (s - yaw * b) / drive.wheel_radius_m, (s + yaw * b) / drive.wheel_radius_m, 0, 0),
                        GyroSample(t, k + 1, yaw_rate))
-        p = per.process(Frame(t, k + 1, g))
+        p = per.process(Frame(t, k + 1, g), movers=movers if k == len(seq) - 1 else None)
     return p, x
 
 
@@ -236,3 +237,23 @@ def test_a_thin_pole_ahead_at_creep_speed_is_seen_in_time_to_stop():
             assert r.obstacle.sum() >= 5, (y, seed, int(r.obstacle.sum()))
             near = r.xy_robot_m[r.obstacle]
             assert np.all(near[:, 0] < x + 0.3)              # where it is (noise does not throw it far)
+
+
+def test_a_wall_the_people_detector_saw_move_is_no_obstacle_only_where_its_contact_forbids_it():
+    """movers.py through the pipeline: the same drive at a wall 3 m ahead, with the detector's
+    last run saying the whole view moves and nothing above the bottom row is nearer than B."""
+    from robotapp.perception.moving import MovingResult
+    drive = DriveSettings()
+
+    def last(bound_m):
+        per = Perception(CameraSettings(), drive, PC, "lk")
+        _, seq = wall_sequence(per.cam, 3.0, 1.0, 0.0, 10, 30.0)
+        h, w = per.cam.height // 2, per.cam.width // 2
+        movers = None if bound_m is None else MovingResult(
+            mask=np.ones((h, w), bool), blobs=[], tracks=[], scale=0.5,
+            contact_row=np.full(w, h - 1, np.int16), near_rho=np.full(w, 1 / bound_m, np.float32))
+        return _drive(per, seq, drive, 0.0, movers)[0]
+    seen = len(last(None).obstacle_points)
+    assert seen > 20
+    assert len(last(4.0).obstacle_points) == seen        # the wall at ~2.7 m is within 2x of a 4 m bound
+    assert len(last(20.0).obstacle_points) == 0          # ... and a phantom of a 20 m one

@@ -114,6 +114,12 @@ def test_crossing_person_is_detected_and_tracked_with_the_right_velocity(directi
         near_person = cv2.dilate((sid == 1).astype(np.uint8), np.ones((31, 31), np.uint8)).astype(bool)
         if res.mask.any():
             assert (res.mask & near_person).sum() / res.mask.sum() > 0.85   # measured >= 0.88
+        if res.near_rho is not None:
+            # the ground-contact bound in the person's columns is a bound: never beyond the
+            # person (perception drops flow points nearer than it on moving pixels, movers.py)
+            cols = np.unique((np.nonzero((sid == 1).any(axis=0))[0] * res.scale).astype(int))
+            if cols.size:
+                assert np.all(1 / res.near_rho[cols] <= truth[0] - person.radius_m)   # measured 1.1-1.5 m at 4 m
         conf = res.confirmed
         if conf:
             best = min(conf, key=lambda t: math.dist(t.position_m, truth))

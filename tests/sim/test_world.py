@@ -196,3 +196,53 @@ def test_determinism_for_a_seed(sim_hal):
     f3, p3, e3 = trace(4)
     assert p1 == p2 and e1 == e2 and all(np.array_equal(a, b) for a, b in zip(f1, f2))
     assert e1 != e3 or not all(np.array_equal(a, b) for a, b in zip(f1, f3))
+
+
+def _crosser(gives_way: bool, start_s: float = 0.0) -> dict:
+    # walks across the robot's path 0.7 m ahead, from its right to its left, at 1 m/s
+    return {**WALL_AHEAD, "walls": [], "people": [{"waypoints": [[0.7, -3.0], [0.7, 3.0]], "speed_mps": 1.0,
+                                                   "start_s": start_s, "gives_way": gives_way}]}
+
+
+def test_a_person_who_gives_way_stops_short_of_a_robot_standing_in_their_way(sim_hal, scenario_file):
+    hal, world, cfg = sim_hal(scenario_file(_crosser(True)))
+    hal.drive.set_velocity(0.5, 0.0)
+    run_for(hal, 1.0)                      # the robot's front now stands in the person's line
+    hal.drive.set_velocity(0.0, 0.0)
+    run_for(hal, 8.0)
+    assert not world.collisions
+    (p,) = world.people
+    pos = p.position(world.t_ns)
+    assert pos[1] < 0                      # still on the robot's right: they wait
+    gap = -pos[1] - p.radius_m - math.hypot(cfg.settings("drive").footprint_width_m, cfg.settings("drive").footprint_length_m) / 2
+    assert 0.3 < gap < 0.45                # GIVE_WAY_AHEAD_M short of touching the robot's bounding circle
+    assert [e["kind"] for e in world.events].count("person-gives-way") == 1
+    # the robot backs off: the person walks on, and is where the path says, its clock stopped while waiting
+    hal.drive.set_velocity(-0.5, 0.0)
+    run_for(hal, 2.5)
+    hal.drive.set_velocity(0.0, 0.0)
+    t_wait = (p.waits[0][1] - p.waits[0][0]) / 1e9
+    run_for(hal, 4.0)
+    assert p.position(world.t_ns)[1] > 1.0 and not world.collisions
+    t_walk = (world.t_ns - world.t0_ns) / 1e9 - t_wait
+    assert p.position(world.t_ns)[1] == pytest.approx(min(-3.0 + t_walk, 3.0), abs=1e-6)
+
+
+def test_a_person_who_does_not_give_way_walks_into_the_standing_robot(sim_hal, scenario_file):
+    hal, world, _ = sim_hal(scenario_file(_crosser(False)))
+    hal.drive.set_velocity(0.5, 0.0)
+    run_for(hal, 1.0)
+    hal.drive.set_velocity(0.0, 0.0)
+    run_for(hal, 8.0)
+    assert [c["what"] for c in world.collisions] == ["person:0"]
+
+
+def test_a_robot_driving_into_the_side_of_a_person_who_gives_way_still_hits_them(sim_hal, scenario_file):
+    # the person walks along the robot's heading, 1 m ahead of it and slower: the robot catches
+    # them up from behind, where a person who gives way does not look
+    data = {**WALL_AHEAD, "walls": [], "people": [{"waypoints": [[1.0, 0.0], [6.0, 0.0]], "speed_mps": 0.2,
+                                                   "gives_way": True}]}
+    hal, world, _ = sim_hal(scenario_file(data))
+    hal.drive.set_velocity(0.8, 0.0)
+    run_for(hal, 3.0)
+    assert [c["what"] for c in world.collisions if c["who"] == "robot"] == ["person:0"]
