@@ -91,7 +91,6 @@ class LoomingGroup:
     ttc_s: float                # its time to contact (median of its points)
     closing_mps: float          # range / ttc: the speed it and the robot close at
     points: int
-    columns_px: tuple[float, float]
 
 
 def looming_groups(res: DepthResult, cam: CameraModel, travel_m: float, p: LoomingParams) -> list[LoomingGroup]:
@@ -158,8 +157,7 @@ def looming_groups(res: DepthResult, cam: CameraModel, travel_m: float, p: Loomi
         bearing = math.atan2(cam.cx - col, f)
         if abs(r * math.sin(bearing)) > p.half_width_m:
             continue                                   # beside the path: no one walking at the robot
-        out.append(LoomingGroup(bearing, r, near, far, ttc, r / max(ttc, 1e-6), int(part.size),
-                                (float(cols[part][0]), float(cols[part][-1]))))
+        out.append(LoomingGroup(bearing, r, near, far, ttc, r / max(ttc, 1e-6), int(part.size)))
     return out
 
 
@@ -281,7 +279,7 @@ class LoomingWatch:
         None when not its turn; (None, t0_ns, motion) when its turn but the robot stands or
         turns (the test needs forward motion: the run finds nothing)."""
         p = self.p
-        if not p.enabled or not self._frames:
+        if not self._frames:           # (the stage makes a watch only when the test is enabled)
             return None
         self._since += 1
         if self._since < p.run_every:
