@@ -80,7 +80,8 @@ class PersonPath:
         return (t_ns - waited - self.start_ns) / 1e9
 
     def heading(self, t_ns: int) -> np.ndarray | None:
-        """The unit direction the person walks in at t_ns (None: standing or absent)."""
+        """The unit direction of the leg the person is on at t_ns (also while they stand to give
+        way); None at a pause of their path, or when absent."""
         t = self._path_s(t_ns)
         if t < 0 or (not self.spec.loop and t >= self.total_s):
             return None
