@@ -247,14 +247,23 @@ def test_stage_runs_every_other_frame_and_reports_tracks_on_every_frame():
     for k in range(40):
         pose = (v * k * DT, 0.0, 0.0)
         img = render(world, CAM, k * DT, pose, rng=rng)[0]
-        tracks = stage.process(Frame(int(k * DT * 1e9), k, img), _Ego(v))
+        t_ns = int(k * DT * 1e9)
+        tracks = stage.process(Frame(t_ns, k, img), _Ego(v))
         ran.append(stage.ran)
+        if k >= 2:                          # (frame 0 starts it, frame 1 is between runs)
+            # which pixels moved, for perception's phantom test (movers.py): the last run's,
+            # of this frame when it ran, of the frame before when not
+            assert stage.movers(t_ns) is stage.result and stage.result.near_rho is not None
+            assert stage.result_t_ns == (t_ns if stage.ran else int((k - 1) * DT * 1e9))
         truth = robot_frame(pose, person.xy_at(k * DT))
         if tracks:
             reported += 1
             good += min(math.dist(t.position_m, truth) for t in tracks) < 0.6
     assert ran[1::2] == [False] * 20 and all(ran[2::2])        # the first frame only starts it
     assert reported >= 15 and good >= 0.8 * reported
+    assert stage.movers(stage.result_t_ns + 200_000_000) is stage.result
+    assert stage.movers(stage.result_t_ns + 250_000_000) is None          # too old to say what moves now
+    assert stage.movers(stage.result_t_ns - 1) is None                    # ... or of a later frame
     # a gap in the frames resets it: no tracks across the gap
     img = render(world, CAM, 3.0, (1.8, 0.0, 0.0), rng=rng)[0]
     assert stage.process(Frame(int(3.0 * 1e9), 99, img), _Ego(v)) == [] and not stage.ran
