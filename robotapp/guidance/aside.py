@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from hal.schema import setting
+from robotapp.perception.looming import ID_BASE as LOOMING_ID_BASE
 
 __all__ = ["AsideParams", "StepAside"]
 
@@ -40,6 +41,7 @@ class AsideParams:
     oncoming_max_angle_deg: float = setting(35.0, gt=0, le=90, doc="... their walk within this of straight at the robot")
     horizon_s: float = setting(8.0, gt=0, doc="... and the meeting within this time")
     speed_sigmas: float = setting(2.0, ge=0, doc="... that speed toward the robot beyond the least by this many of its sigmas (a track just confirmed knows little of its velocity: no step aside on a guess)")
+    looming_speed_sigmas: float = setting(1.0, ge=0, doc="... this many for the looming test's tracks: confirmed only once walking at the robot (looming.py), their speed's sigma loose by design (at two, a walker it tracked from 5.6 m in sidewalk, seed 1, was waited for, and walked into the robot)")
     clear_m: float = setting(0.8, gt=0, doc="the robot and the user keep this far from an oncoming person's line (centre to centre)")
     line_sigmas: float = setting(1.0, ge=0, doc="... the line's offset less this many of its sigmas (the track's sideways velocity sigma times the time to meet)")
     user_trail_m: float = setting(1.2, gt=0, doc="the user is this far back along the robot's path (cane and arm)")
@@ -127,7 +129,8 @@ class StepAside:
             toward = vx * bx + vy * by            # its speed toward the robot over the ground
             cov = tr.velocity_cov_m2
             sigma = math.sqrt(max(0.0, bx * bx * cov[0][0] + 2 * bx * by * cov[0][1] + by * by * cov[1][1]))
-            oncoming = (toward - p.speed_sigmas * sigma >= p.oncoming_min_speed_mps and toward >= cos_max * speed
+            k = p.looming_speed_sigmas if tr.id >= LOOMING_ID_BASE else p.speed_sigmas
+            oncoming = (toward - k * sigma >= p.oncoming_min_speed_mps and toward >= cos_max * speed
                         and r / toward <= p.horizon_s)
             if not (oncoming or tr.id in self._side):
                 continue                          # (once stepped aside from, until it has passed the user)

@@ -157,3 +157,17 @@ def test_after_a_step_aside_the_robot_returns_to_its_line_and_the_goal_holds():
         now += DT_NS
         g.step(now, empty, (4.0, -0.1, -0.1), GRIP, 0.8)
     assert g.goal_heading_rad < -0.05
+
+
+def test_a_looming_track_is_oncoming_on_one_sigma_of_its_speed_a_detector_track_on_two():
+    """A walker the looming test confirmed (ids from looming.ID_BASE; sidewalk, seed 1: 3.7 m
+    ahead, 1.1 m/s toward the robot) whose speed is known to 0.4 m/s: 1.1 - 2 x 0.4 < 0.4, so a
+    people-detector track that unsure is waited for; 1.1 - 0.4 >= 0.4: the looming one, which is
+    confirmed only once it walks at the robot, is stepped aside from."""
+    from robotapp.perception.looming import ID_BASE
+    unsure = dataclasses.replace(_track(3.7, -0.1, -1.1, 0.26), velocity_cov_m2=np.eye(2) * 0.4 ** 2)
+    detector = StepAside()
+    assert detector.update([unsure], ORIGIN) == 0.0
+    looming = StepAside()
+    assert looming.update([dataclasses.replace(unsure, id=ID_BASE + 6)], ORIGIN) != 0.0
+    assert looming.active_ids == {ID_BASE + 6}
