@@ -389,14 +389,15 @@ class World:
     def _step_people_giving_way(self) -> None:
         """People with gives_way stand while the robot's body or the user is in their way: ahead
         of them within GIVE_WAY_AHEAD_M of touching, across less than both their widths."""
+        givers = [p for p in self.people if p.spec.gives_way]
+        if not givers:
+            return
         half_w = self.drive.footprint_width_m / 2
         half_l = self.drive.footprint_length_m / 2
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         fx, fy = self.x + c * self.footprint_offset_m, self.y + s * self.footprint_offset_m
         bodies = [((fx, fy), math.hypot(half_w, half_l)), (self.user_xy, self.sc.user.radius_m)]
-        for p in self.people:
-            if not p.spec.gives_way:
-                continue
+        for p in givers:
             # (standing to give way, their path's clock stands on the leg they walk)
             pos, h = p.position(self.t_ns), p.heading(self.t_ns)
             if pos is None or h is None:

@@ -146,7 +146,10 @@ class Perception:
         trust = forward and speed >= pc.min_depth_speed_mps
         res = self.depth.run(fld, R_c, T_c, trust, watch)
         if pc.mover_veto and movers is not None:
-            res.obstacle &= ~self._phantoms(res, movers)
+            # obstacle vectors that are phantoms of what moves (movers.py) are no obstacles
+            ob = np.nonzero(res.obstacle)[0]
+            res.obstacle[ob] = ~phantom_movers(movers, res.x1_px[ob], res.y1_px[ob], res.depth_m[ob],
+                                               pc.mover_dilate_px, pc.mover_depth_ratio)
         obst = res.xy_robot_m[res.obstacle]
         if trust:
             self.memory.add(to_odom(obst, pose), frame.t_ns)
@@ -176,16 +179,6 @@ class Perception:
         p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
         self.last = p
         return p
-
-    def _phantoms(self, res, movers) -> np.ndarray:
-        """The obstacle vectors that are phantoms of what moves (movers.py)."""
-        pc = self.pc
-        ob = np.nonzero(res.obstacle)[0]
-        out = np.zeros(res.n, bool)
-        if ob.size:
-            out[ob] = phantom_movers(movers, res.x1_px[ob], res.y1_px[ob], res.depth_m[ob], pc.mover_dilate_px,
-                                     pc.mover_depth_ratio)
-        return out
 
     def _max_span(self, t_ns: int) -> int:
         """Frames a two-frame vector may span so that the rotation it carries stays within the
