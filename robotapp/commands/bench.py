@@ -10,6 +10,7 @@ BENCHES = {
     "tick": "robotapp.perception.bench_tick",
     "ground-speed": "robotapp.perception.bench_ground_speed",
     "soak": "robotapp.bench_soak",
+    "seeds": "robotapp.bench_seeds",
 }
 
 

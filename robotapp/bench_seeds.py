@@ -1,0 +1,104 @@
+"""`robotapp bench seeds [--seeds 0,1,2] [SCENARIO ...]`: the scenarios on several seeds.
+
+A scenario's shipped seed is one draw of its randomness (sensor noise, gyro bias, when a
+person steps out, the texture details); the closed loop of perception and guidance is
+chaotic enough that a small change of any of them moves where and when the robot meets a
+wall. This runs every (scenario, seed) as its own `robotapp sim` child process, `--jobs` at
+a time, and tabulates each run's collisions (who, what, when), success and least clearance
+to a person; then the share of runs with a collision, by the robot and by the user, and the
+share that reached their success region. It is a robustness scorecard, not a timing: the
+figures depend on the code only, not on the machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+
+from hal.sim.scenario import resolve, shipped
+
+# the guidance scenarios (terrain and terrain-forward measure ground speed; soak-hall is the
+# soak's, 30 minutes long)
+DEFAULT_SCENARIOS = ("doorway", "two-obstacles", "corridor", "curve-corridor", "side-door", "crate-gap",
+                     "open-space-person", "crossing", "sidewalk")
+
+
+def run_one(scenario: str, seed: int, board: str, out_root: str) -> dict:
+    """One sim run in a child process; its report's outcome, or why there is none."""
+    out = os.path.join(out_root, f"{os.path.basename(scenario).removesuffix('.toml')}-{seed}")
+    cmd = [sys.executable, "-m", "robotapp", "sim", "--scenario", scenario, "--seed", str(seed),
+           "--board", board, "--out", out, "--quiet", "--speech", "text"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    row = {"scenario": scenario, "seed": seed}
+    try:
+        with open(os.path.join(out, "report.json")) as f:
+            report = json.load(f)
+    except (OSError, ValueError):
+        row["error"] = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+        return row
+    o = report["outcome"]
+    row.update(collisions=[{"t_s": round(c["t_s"], 2), "who": c["who"], "what": c["what"]} for c in o["collision_list"]],
+               success=bool(o["success"]), success_s=o.get("success_s"), distance_m=round(o["distance_m"], 2),
+               min_person_clearance_m=report["moving"].get("min_person_clearance_m"))
+    return row
+
+
+def summary(rows: list[dict]) -> dict:
+    ok = [r for r in rows if "error" not in r]
+    n = max(len(ok), 1)
+    times = sorted(r["success_s"] for r in ok if r["success"])
+    return {"runs": len(rows), "errors": len(rows) - len(ok),
+            "with_collision": sum(bool(r["collisions"]) for r in ok) / n,
+            "robot_collision": sum(any(c["who"] == "robot" for c in r["collisions"]) for r in ok) / n,
+            "user_collision": sum(any(c["who"] == "user" for c in r["collisions"]) for r in ok) / n,
+            "success": len(times) / n,
+            "success_s_median": times[len(times) // 2] if times else None}
+
+
+def _line(r: dict) -> str:
+    if "error" in r:
+        return f"{r['scenario']:18} {r['seed']:4}  error: {r['error']}"
+    hits = ", ".join(f"{c['who']}@{c['t_s']:.1f}s {c['what']}" for c in r["collisions"][:3]) or "-"
+    succ = f"{r['success_s']:.1f} s" if r["success"] else "no"
+    pc = r["min_person_clearance_m"]
+    return (f"{r['scenario']:18} {r['seed']:4}  success {succ:>7}  {r['distance_m']:6.1f} m"
+            f"  person {'-' if pc is None else f'{pc:.2f} m':>6}  collisions: {hits}")
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="robotapp bench seeds", description=__doc__.splitlines()[0])
+    ap.add_argument("scenarios", nargs="*", default=list(DEFAULT_SCENARIOS),
+                    help=f"shipped scenario names or files (default: {' '.join(DEFAULT_SCENARIOS)})")
+    ap.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    ap.add_argument("--board", default="boards/sim.toml")
+    ap.add_argument("--jobs", type=int, default=2, help="runs at a time (each also starts its perception workers)")
+    ap.add_argument("--out", default=None, help="keep each run's report here (default: a temporary directory)")
+    ap.add_argument("--json", default=None, help="write the rows and the summary here")
+    args = ap.parse_args(argv)
+    try:
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    except ValueError:
+        ap.error(f"--seeds: not a list of integers: {args.seeds!r}")
+    for s in args.scenarios:
+        if not resolve(s).exists():
+            ap.error(f"no such scenario: {s} (shipped: {', '.join(shipped())})")
+    jobs = [(s, seed) for s in args.scenarios for seed in seeds]
+    with tempfile.TemporaryDirectory(prefix="bench-seeds-") as tmp:
+        out_root = args.out or tmp
+        with ThreadPoolExecutor(max(1, args.jobs)) as ex:
+            rows = list(ex.map(lambda j: run_one(j[0], j[1], args.board, out_root), jobs))
+    for r in rows:
+        print(_line(r))
+    s = summary(rows)
+    print(f"{s['runs']} runs ({len(args.scenarios)} scenarios x seeds {args.seeds}): "
+          f"{s['with_collision']:.0%} with a collision (robot {s['robot_collision']:.0%}, user {s['user_collision']:.0%}), "
+          f"{s['success']:.0%} reached success (median {s['success_s_median'] or float('nan'):.1f} s)"
+          + (f", {s['errors']} failed to run" if s["errors"] else ""))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"seeds": seeds, "rows": rows, "summary": s}, f, indent=1)
+    return 1 if s["errors"] else 0
