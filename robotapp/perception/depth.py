@@ -60,6 +60,7 @@ class DepthResult:
     speed_fwd_mps: float    # camera speed along its axis
     radial_px: np.ndarray | None = None   # derotated flow along the radial direction (nan where undefined)
     radial_info: np.ndarray | None = None  # share of the image structure along the radial direction (0..1)
+    floor_xy_m: np.ndarray | None = None   # (n,2) robot frame: where the ray meets the floor (nan above the horizon)
 
 
 def normalised_points(cam: CameraModel, field: FlowField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -269,6 +270,7 @@ class DepthStage:
         nan = np.full(n, np.nan)
         depth, ttc, height = nan.copy(), nan.copy(), nan.copy()
         xy = np.full((n, 2), np.nan)
+        floor_xy = np.full((n, 2), np.nan)
         valid = np.zeros(n, bool)
         floor = np.zeros(n, bool)
         incons = np.zeros(n, bool)
@@ -317,6 +319,7 @@ class DepthStage:
             floor = below & (Pf[:, 2] > 0) & (ferr <= pc.floor_tol_px + pc.floor_tol_rel * pdisp)
             floor |= ok & (height < pc.floor_height_m)
             xy = cam.camera_to_robot(P1)[:, :2]
+            floor_xy = np.where(below[:, None], cam.camera_to_robot(Pf @ R_c)[:, :2], np.nan)
         tick("depth_ms")
         # an obstacle needs a depth good to a few per cent. The gate on the least radial flow
         # lets through the far points that noise lengthened (never those it shortened), and
@@ -328,4 +331,4 @@ class DepthStage:
         obstacle = valid & ~floor & (height <= pc.max_obstacle_height_m) & sure
         ux1, uy1 = field.x1, field.y1
         return DepthResult(n, ux1, uy1, du, dv, valid, np.where(valid, depth, np.nan), ttc, weight,
-                           floor, obstacle, incons, height, xy, foe, Tz / dt, radial, a)
+                           floor, obstacle, incons, height, xy, foe, Tz / dt, radial, a, floor_xy)

@@ -153,8 +153,12 @@ class Perception:
         obst = res.xy_robot_m[res.obstacle]
         if trust:
             self.memory.add(to_odom(obst, pose), frame.t_ns)
-            fl = res.floor & res.valid & np.isfinite(res.xy_robot_m[:, 0])
-            self.free.add(to_odom(res.xy_robot_m[fl], pose), frame.t_ns)
+            # floor_at_ray: a floor point is where its ray meets the floor, exactly; its flow
+            # depth, with little flow, can be several times too far and put floor seen free
+            # behind a wall (open-space-person, seed 2: 1.7 m beyond the hall's wall)
+            at = res.floor_xy_m if pc.floor_at_ray else res.xy_robot_m
+            fl = res.floor & res.valid & np.isfinite(at[:, 0])
+            self.free.add(to_odom(at[fl], pose), frame.t_ns)
         # without fresh depth nothing replaces the memories: the floor keeps, and so does what is out of view
         self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]),
                          "none" if trust else "all", self._in_view)

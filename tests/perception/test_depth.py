@@ -257,3 +257,22 @@ def test_a_wall_the_people_detector_saw_move_is_no_obstacle_only_where_its_conta
     assert seen > 20
     assert len(last(4.0).obstacle_points) == seen        # the wall at ~2.7 m is within 2x of a 4 m bound
     assert len(last(20.0).obstacle_points) == 0          # ... and a phantom of a 20 m one
+
+
+def test_a_floor_point_is_placed_where_its_ray_meets_the_floor_not_at_its_flow_depth():
+    """open-space-person, seed 2: floor points with little flow got flow depths 1.4-4.6 times
+    too far, and put floor seen free 1.7 m behind the hall's wall; the robot walked into it.
+    Where a floor point is, its ray and the camera's height say exactly."""
+    cam = camera()
+    P = floor_points((1.0, 3.0), (-0.5, 0.5), 400)
+    dx = 0.02                                     # 0.6 m/s at 30 fps: a short baseline, noisy depths
+    f, Z, R, T = flow_of(cam, P, dx, 0.0, 0.0, noise_px=0.3)
+    assert f.size == len(P)                       # all in view, so the field's order is P's
+    r = DepthStage(cam, PC).run(f, R, T, True)
+    truth = P[:, :2] - (dx, 0.0)                  # where each point is at the newest frame (robot frame)
+    fl = r.floor & r.valid
+    assert fl.sum() > 40
+    far_off = np.abs(np.hypot(*r.xy_robot_m[fl].T) / np.hypot(*truth[fl].T) - 1) > 0.2
+    assert far_off.sum() >= 5, "the test needs flow depths that are far off"
+    np.testing.assert_allclose(r.floor_xy_m[fl], truth[fl], atol=2e-3)
+
