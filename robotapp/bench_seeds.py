@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -50,13 +51,13 @@ def run_one(scenario: str, seed: int, board: str, out_root: str) -> dict:
 def summary(rows: list[dict]) -> dict:
     ok = [r for r in rows if "error" not in r]
     n = max(len(ok), 1)
-    times = sorted(r["success_s"] for r in ok if r["success"])
+    times = [r["success_s"] for r in ok if r["success"]]
     return {"runs": len(rows), "errors": len(rows) - len(ok),
             "with_collision": sum(bool(r["collisions"]) for r in ok) / n,
             "robot_collision": sum(any(c["who"] == "robot" for c in r["collisions"]) for r in ok) / n,
             "user_collision": sum(any(c["who"] == "user" for c in r["collisions"]) for r in ok) / n,
             "success": len(times) / n,
-            "success_s_median": times[len(times) // 2] if times else None}
+            "success_s_median": statistics.median(times) if times else None}
 
 
 def _line(r: dict) -> str:

@@ -60,7 +60,8 @@ class DepthResult:
     speed_fwd_mps: float    # camera speed along its axis
     radial_px: np.ndarray | None = None   # derotated flow along the radial direction (nan where undefined)
     radial_info: np.ndarray | None = None  # share of the image structure along the radial direction (0..1)
-    floor_xy_m: np.ndarray | None = None   # (n,2) robot frame: where the ray meets the floor (nan above the horizon)
+    floor_xy_m: np.ndarray | None = None   # (n,2) robot frame: where the ray meets the floor (nan above the
+                                           # horizon; all nan unless [perception] floor_at_ray)
 
 
 def normalised_points(cam: CameraModel, field: FlowField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -319,7 +320,8 @@ class DepthStage:
             floor = below & (Pf[:, 2] > 0) & (ferr <= pc.floor_tol_px + pc.floor_tol_rel * pdisp)
             floor |= ok & (height < pc.floor_height_m)
             xy = cam.camera_to_robot(P1)[:, :2]
-            floor_xy = np.where(below[:, None], cam.camera_to_robot(Pf @ R_c)[:, :2], np.nan)
+            if pc.floor_at_ray:                   # only its user needs it (pipeline.py)
+                floor_xy = np.where(below[:, None], cam.camera_to_robot(Pf @ R_c)[:, :2], np.nan)
         tick("depth_ms")
         # an obstacle needs a depth good to a few per cent. The gate on the least radial flow
         # lets through the far points that noise lengthened (never those it shortened), and

@@ -268,7 +268,7 @@ def test_a_floor_point_is_placed_where_its_ray_meets_the_floor_not_at_its_flow_d
     dx = 0.02                                     # 0.6 m/s at 30 fps: a short baseline, noisy depths
     f, Z, R, T = flow_of(cam, P, dx, 0.0, 0.0, noise_px=0.3)
     assert f.size == len(P)                       # all in view, so the field's order is P's
-    r = DepthStage(cam, PC).run(f, R, T, True)
+    r = DepthStage(cam, dataclasses.replace(PC, floor_at_ray=True)).run(f, R, T, True)
     truth = P[:, :2] - (dx, 0.0)                  # where each point is at the newest frame (robot frame)
     fl = r.floor & r.valid
     assert fl.sum() > 40
