@@ -30,7 +30,7 @@ DEFAULT_SCENARIOS = ("doorway", "two-obstacles", "corridor", "curve-corridor", "
 
 def run_one(scenario: str, seed: int, board: str, out_root: str) -> dict:
     """One sim run in a child process; its report's outcome, or why there is none."""
-    out = os.path.join(out_root, f"{os.path.basename(scenario).removesuffix('.toml')}-{seed}")
+    out = os.path.join(out_root, f"{resolve(scenario).stem}-{seed}")
     cmd = [sys.executable, "-m", "robotapp", "sim", "--scenario", scenario, "--seed", str(seed),
            "--board", board, "--out", out, "--quiet", "--speech", "text"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
