@@ -6,8 +6,9 @@ chaotic enough that a small change of any of them moves where and when the robot
 wall. This runs every (scenario, seed) as its own `robotapp sim` child process, `--jobs` at
 a time, and tabulates each run's collisions (who, what, when), success and least clearance
 to a person; then the share of runs with a collision, by the robot and by the user, and the
-share that reached their success region. It is a robustness scorecard, not a timing: the
-figures depend on the code only, not on the machine.
+share that reached their success region. A robot's collision while it stood (a person who
+walked into it) is marked and counted apart from one it drove into. It is a robustness
+scorecard, not a timing: the figures depend on the code only, not on the machine.
 """
 from __future__ import annotations
 
@@ -21,6 +22,8 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 
 from hal.sim.scenario import resolve, shipped
+
+STANDING_MPS, STANDING_RPS = 0.03, 0.05     # the robot's own motion below these: it stood
 
 # the guidance scenarios (terrain and terrain-forward measure ground speed; soak-hall is the
 # soak's, 30 minutes long)
@@ -42,10 +45,17 @@ def run_one(scenario: str, seed: int, board: str, out_root: str) -> dict:
         row["error"] = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
         return row
     o = report["outcome"]
-    row.update(collisions=[{"t_s": round(c["t_s"], 2), "who": c["who"], "what": c["what"]} for c in o["collision_list"]],
+    row.update(collisions=[{"t_s": round(c["t_s"], 2), "who": c["who"], "what": c["what"], "standing": standing(c)}
+                           for c in o["collision_list"]],
                success=bool(o["success"]), success_s=o.get("success_s"), distance_m=round(o["distance_m"], 2),
                min_person_clearance_m=report["moving"].get("min_person_clearance_m"))
     return row
+
+
+def standing(collision: dict) -> bool:
+    """The robot stood when it touched (reports from before the sim recorded its motion: no)."""
+    return (collision.get("robot_v_mps") is not None and abs(collision["robot_v_mps"]) < STANDING_MPS
+            and abs(collision.get("robot_omega_rps", 0.0)) < STANDING_RPS)
 
 
 def summary(rows: list[dict]) -> dict:
@@ -55,6 +65,8 @@ def summary(rows: list[dict]) -> dict:
     return {"runs": len(rows), "errors": len(rows) - len(ok),
             "with_collision": sum(bool(r["collisions"]) for r in ok) / n,
             "robot_collision": sum(any(c["who"] == "robot" for c in r["collisions"]) for r in ok) / n,
+            "robot_moving_collision": sum(any(c["who"] == "robot" and not c["standing"] for c in r["collisions"])
+                                          for r in ok) / n,
             "user_collision": sum(any(c["who"] == "user" for c in r["collisions"]) for r in ok) / n,
             "success": len(times) / n,
             "success_s_median": statistics.median(times) if times else None}
@@ -63,7 +75,8 @@ def summary(rows: list[dict]) -> dict:
 def _line(r: dict) -> str:
     if "error" in r:
         return f"{r['scenario']:18} {r['seed']:4}  error: {r['error']}"
-    hits = ", ".join(f"{c['who']}@{c['t_s']:.1f}s {c['what']}" for c in r["collisions"][:3]) or "-"
+    hits = ", ".join(f"{c['who']}@{c['t_s']:.1f}s {c['what']}{' (standing)' if c['standing'] else ''}"
+                     for c in r["collisions"][:3]) or "-"
     succ = f"{r['success_s']:.1f} s" if r["success"] else "no"
     pc = r["min_person_clearance_m"]
     return (f"{r['scenario']:18} {r['seed']:4}  success {succ:>7}  {r['distance_m']:6.1f} m"
@@ -96,7 +109,8 @@ def main(argv: list[str]) -> int:
         print(_line(r))
     s = summary(rows)
     print(f"{s['runs']} runs ({len(args.scenarios)} scenarios x seeds {args.seeds}): "
-          f"{s['with_collision']:.0%} with a collision (robot {s['robot_collision']:.0%}, user {s['user_collision']:.0%}), "
+          f"{s['with_collision']:.0%} with a collision (robot {s['robot_collision']:.0%}, of them driving "
+          f"{s['robot_moving_collision']:.0%}; user {s['user_collision']:.0%}), "
           f"{s['success']:.0%} reached success (median {s['success_s_median'] or float('nan'):.1f} s)"
           + (f", {s['errors']} failed to run" if s["errors"] else ""))
     if args.json:

@@ -364,7 +364,10 @@ class World:
         against a wall touches and parts by millimetres every step)."""
         prev = self._contact[who]
         if clearance_m <= 0.0 and what is not None and prev != what:
-            self.collisions.append({"t_s": round(self.t_s, 3), "who": who, "what": what, "x": round(x, 3), "y": round(y, 3)})
+            # the robot's own motion then: a person walking into a robot that stands is not a
+            # drive into them (bench seeds tells the two apart)
+            self.collisions.append({"t_s": round(self.t_s, 3), "who": who, "what": what, "x": round(x, 3), "y": round(y, 3),
+                                    "robot_v_mps": round(self.v, 3), "robot_omega_rps": round(self.om, 3)})
             self.event("collision", who=who, what=what)
             self._contact[who] = what
         elif clearance_m > 0.02:

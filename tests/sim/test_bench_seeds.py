@@ -18,7 +18,8 @@ def test_each_seed_is_its_own_sim_run_and_the_table_reads_its_report(tmp_path, s
         report = json.loads((tmp_path / "runs" / f"test-{seed}" / "report.json").read_text())
         assert report["seed"] == seed and report["sim_time_s"] < 2.0
     assert data["summary"] == {"runs": 2, "errors": 0, "with_collision": 0.0, "robot_collision": 0.0,
-                               "user_collision": 0.0, "success": 0.0, "success_s_median": None}
+                               "robot_moving_collision": 0.0, "user_collision": 0.0, "success": 0.0,
+                               "success_s_median": None}
     assert "2 runs" in capsys.readouterr().out
 
 
@@ -32,14 +33,23 @@ def test_a_run_that_cannot_start_is_an_error_row_and_a_failed_bench(tmp_path, sc
 
 
 def test_the_summary_counts_runs_not_collisions():
-    rows = [{"scenario": "a", "seed": 0, "collisions": [{"t_s": 1.0, "who": "robot", "what": "wall"},
-                                                        {"t_s": 2.0, "who": "robot", "what": "wall"}],
+    rows = [{"scenario": "a", "seed": 0, "collisions": [{"t_s": 1.0, "who": "robot", "what": "wall", "standing": False},
+                                                        {"t_s": 2.0, "who": "robot", "what": "wall", "standing": False}],
              "success": True, "success_s": 10.0},
-            {"scenario": "a", "seed": 1, "collisions": [{"t_s": 3.0, "who": "user", "what": "box"}],
+            {"scenario": "a", "seed": 1, "collisions": [{"t_s": 3.0, "who": "user", "what": "box", "standing": True}],
              "success": True, "success_s": 20.0},
             {"scenario": "a", "seed": 2, "collisions": [], "success": False, "success_s": None},
-            {"scenario": "a", "seed": 3, "collisions": [], "success": True, "success_s": 30.0},
+            {"scenario": "a", "seed": 3, "collisions": [{"t_s": 4.0, "who": "robot", "what": "person:1", "standing": True}],
+             "success": True, "success_s": 30.0},
             {"scenario": "a", "seed": 4, "error": "boom"}]
     s = bench_seeds.summary(rows)
-    assert s == {"runs": 5, "errors": 1, "with_collision": 0.5, "robot_collision": 0.25, "user_collision": 0.25,
-                 "success": 0.75, "success_s_median": 20.0}
+    assert s == {"runs": 5, "errors": 1, "with_collision": 0.75, "robot_collision": 0.5, "robot_moving_collision": 0.25,
+                 "user_collision": 0.25, "success": 0.75, "success_s_median": 20.0}
+
+
+def test_a_collision_is_standing_only_when_the_robot_neither_drove_nor_turned():
+    assert bench_seeds.standing({"robot_v_mps": 0.0, "robot_omega_rps": 0.01})
+    assert not bench_seeds.standing({"robot_v_mps": 0.2, "robot_omega_rps": 0.0})
+    assert not bench_seeds.standing({"robot_v_mps": -0.1, "robot_omega_rps": 0.0})     # backing into it
+    assert not bench_seeds.standing({"robot_v_mps": 0.0, "robot_omega_rps": 0.8})      # swinging into it
+    assert not bench_seeds.standing({})        # a report from before the motion was recorded

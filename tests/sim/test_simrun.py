@@ -59,6 +59,7 @@ def test_scorecard_counts_a_collision_course(tmp_path, scenario_file):
     o = report["outcome"]
     assert o["collisions"] == 1 and o["min_clearance_m"] == 0.0
     assert o["collision_list"][0]["what"] == "wall:0"
+    assert o["collision_list"][0]["robot_v_mps"] == pytest.approx(0.6, abs=0.05)    # it drove into the wall
     # 3 m to the wall minus the half body: the robot drove 2.775 m and stopped
     assert o["distance_m"] == pytest.approx(2.775, abs=0.01)
     assert o["mean_speed_mps"] == pytest.approx(2.775 / 8.0, abs=0.01)
