@@ -130,8 +130,15 @@ class StepAside:
             cov = tr.velocity_cov_m2
             sigma = math.sqrt(max(0.0, bx * bx * cov[0][0] + 2 * bx * by * cov[0][1] + by * by * cov[1][1]))
             k = p.looming_speed_sigmas if tr.id >= LOOMING_ID_BASE else p.speed_sigmas
-            oncoming = (toward - k * sigma >= p.oncoming_min_speed_mps and toward >= cos_max * speed
-                        and r / toward <= p.horizon_s)
+            # its walk within oncoming_max_angle_deg of straight at the robot, on its sideways
+            # speed less the same sigmas: the sideways velocity of a track just confirmed is as
+            # uncertain as the rest (sidewalk, seed 3: a walker head-on read 1.5 +- 0.8 m/s
+            # sideways, "crossing"; the robot waited in their way and was walked into)
+            sideways = abs(vx * by - vy * bx)
+            sigma_side = math.sqrt(max(0.0, by * by * cov[0][0] - 2 * bx * by * cov[0][1] + bx * bx * cov[1][1]))
+            sideways_least = max(0.0, sideways - k * sigma_side)
+            oncoming = (toward - k * sigma >= p.oncoming_min_speed_mps
+                        and toward >= cos_max * math.hypot(toward, sideways_least) and r / toward <= p.horizon_s)
             if not (oncoming or tr.id in self._side):
                 continue                          # (once stepped aside from, until it has passed the user)
             ux, uy = vx / speed, vy / speed
@@ -141,7 +148,7 @@ class StepAside:
             # the line's offset at the robot is uncertain by the track's sideways velocity sigma
             # times the time to meet (a walker first tracked at 5.7 m read 0.3 +- 0.97 m/s
             # sideways: its line "passed" 1.2 m beside the robot, which waited in its way)
-            sigma_off = t_meet * math.sqrt(max(0.0, by * by * cov[0][0] - 2 * bx * by * cov[0][1] + bx * bx * cov[1][1]))
+            sigma_off = t_meet * sigma_side
             if min(d_robot, d_user) - p.line_sigmas * sigma_off >= p.clear_m:
                 continue                          # both are out of its way
             side = self._side.get(tr.id, self._stepping)

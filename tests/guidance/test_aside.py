@@ -171,3 +171,18 @@ def test_a_looming_track_is_oncoming_on_one_sigma_of_its_speed_a_detector_track_
     looming = StepAside()
     assert looming.update([dataclasses.replace(unsure, id=ID_BASE + 6)], ORIGIN) != 0.0
     assert looming.active_ids == {ID_BASE + 6}
+
+
+def test_a_walk_head_on_is_judged_on_its_sideways_speed_less_its_uncertainty():
+    """sidewalk, seed 3, 16.7 s: a walker 4 m ahead, head-on, tracked as 1.2 m/s toward the
+    robot and 1.5 +- 0.8 m/s sideways, 52 degrees off straight at it by its mean. Taken at its
+    mean it was crossing; the robot waited in their way and was walked into. Less one sigma
+    of the sideways speed it may be walking at the robot: a step aside. A track that sure of
+    a sideways walk still crosses."""
+    from robotapp.perception.looming import ID_BASE
+    head_on = dataclasses.replace(_track(4.0, 0.1, -1.2, 1.5, tid=ID_BASE + 6),
+                                  velocity_cov_m2=np.array([[0.30, 0.01], [0.01, 0.66]]))
+    a = StepAside()
+    assert a.update([head_on], ORIGIN) != 0.0 and a.active_ids == {ID_BASE + 6}
+    crossing = dataclasses.replace(head_on, velocity_cov_m2=np.array([[0.30, 0.01], [0.01, 0.05]]))
+    assert StepAside().update([crossing], ORIGIN) == 0.0
