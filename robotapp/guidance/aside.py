@@ -38,7 +38,7 @@ __all__ = ["AsideParams", "StepAside"]
 class AsideParams:
     enabled: bool = setting(True, doc="step aside for a person walking head-on (waiting in their way helps no one)")
     oncoming_min_speed_mps: float = setting(0.4, gt=0, doc="a person walking toward the robot at least this fast over the ground is oncoming")
-    oncoming_max_angle_deg: float = setting(35.0, gt=0, le=90, doc="... their walk within this of straight at the robot")
+    oncoming_max_angle_deg: float = setting(35.0, gt=0, le=90, doc="... their walk within this of straight at the robot (its sideways speed less the same sigmas)")
     horizon_s: float = setting(8.0, gt=0, doc="... and the meeting within this time")
     speed_sigmas: float = setting(2.0, ge=0, doc="... that speed toward the robot beyond the least by this many of its sigmas (a track just confirmed knows little of its velocity: no step aside on a guess)")
     looming_speed_sigmas: float = setting(1.0, ge=0, doc="... this many for the looming test's tracks: confirmed only once walking at the robot (looming.py), their speed's sigma loose by design (at two, a walker it tracked from 5.6 m in sidewalk, seed 1, was waited for, and walked into the robot)")
