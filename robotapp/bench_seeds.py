@@ -45,8 +45,9 @@ def run_one(scenario: str, seed: int, board: str, out_root: str) -> dict:
         row["error"] = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
         return row
     o = report["outcome"]
-    row.update(collisions=[{"t_s": round(c["t_s"], 2), "who": c["who"], "what": c["what"], "standing": standing(c)}
-                           for c in o["collision_list"]],
+    # "standing" is the robot's: a user touching something while the robot stood is no person walking into it
+    row.update(collisions=[{"t_s": round(c["t_s"], 2), "who": c["who"], "what": c["what"],
+                            "standing": c["who"] == "robot" and standing(c)} for c in o["collision_list"]],
                success=bool(o["success"]), success_s=o.get("success_s"), distance_m=round(o["distance_m"], 2),
                min_person_clearance_m=report["moving"].get("min_person_clearance_m"))
     return row
