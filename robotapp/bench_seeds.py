@@ -69,6 +69,9 @@ def summary(rows: list[dict]) -> dict:
             "robot_moving_collision": sum(any(c["who"] == "robot" and not c["standing"] for c in r["collisions"])
                                           for r in ok) / n,
             "user_collision": sum(any(c["who"] == "user" for c in r["collisions"]) for r in ok) / n,
+            # on the way: before the run reached its success region (a run goes on after it, roaming)
+            "en_route_collision": sum(any(not r["success"] or c["t_s"] < r["success_s"] for c in r["collisions"])
+                                      for r in ok) / n,
             "success": len(times) / n,
             "success_s_median": statistics.median(times) if times else None}
 
@@ -111,7 +114,8 @@ def main(argv: list[str]) -> int:
     s = summary(rows)
     print(f"{s['runs']} runs ({len(args.scenarios)} scenarios x seeds {args.seeds}): "
           f"{s['with_collision']:.0%} with a collision (robot {s['robot_collision']:.0%}, of them driving "
-          f"{s['robot_moving_collision']:.0%}; user {s['user_collision']:.0%}), "
+          f"{s['robot_moving_collision']:.0%}; user {s['user_collision']:.0%}; "
+          f"before reaching success {s['en_route_collision']:.0%}), "
           f"{s['success']:.0%} reached success (median {s['success_s_median'] or float('nan'):.1f} s)"
           + (f", {s['errors']} failed to run" if s["errors"] else ""))
     if args.json:

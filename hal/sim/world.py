@@ -21,6 +21,7 @@ LOG_PERIOD_NS = 50_000_000
 LOG_MAXLEN = 200_000          # bounded logs: 2.7 h at 20 Hz
 GIVE_WAY_AHEAD_M = 0.4        # a person who gives way stops this far short of touching what is in their way
 GIVE_WAY_CLEAR_M = 0.15       # ... and walk on once it is clear by this much more
+GIVE_WAY_PASS_M = 0.3         # ... and pass beside what stands no nearer than this (personal space)
 MAX_WAITS = 64                # a person's waits kept exactly (older ones only as their sum)
 HISTORY = 512                 # physics steps kept for interpolation (2.5 s at 5 ms)
 _H_T, _H_X, _H_Y, _H_YAW, _H_AL, _H_AR, _H_WL, _H_WR, _H_V, _H_OM = range(10)
@@ -391,7 +392,8 @@ class World:
 
     def _step_people_giving_way(self) -> None:
         """People with gives_way stand while the robot's body or the user is in their way: ahead
-        of them within GIVE_WAY_AHEAD_M of touching, across less than both their widths."""
+        of them within GIVE_WAY_AHEAD_M of touching, across less than both their widths plus
+        GIVE_WAY_PASS_M (a pedestrian passes what stands with some room, not brushing it)."""
         givers = [p for p in self.people if p.spec.gives_way]
         if not givers:
             return
@@ -412,7 +414,7 @@ class World:
                 rx, ry = bx - pos[0], by - pos[1]
                 along, across = rx * h[0] + ry * h[1], abs(rx * h[1] - ry * h[0])
                 reach = p.radius_m + br
-                if 0 < along <= reach + GIVE_WAY_AHEAD_M + margin and across < reach + margin:
+                if 0 < along <= reach + GIVE_WAY_AHEAD_M + margin and across < reach + GIVE_WAY_PASS_M + margin:
                     blocked = True
             if p.give_way(self.t_ns, blocked):
                 self.event("person-gives-way", person=p.pid - PERSON_ID0)

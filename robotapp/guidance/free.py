@@ -260,11 +260,14 @@ class FreeRoving:
             # (a bare wall is no texture) or floor it saw free.
             self._current = None
             looked = self.looked(percept, angles) | (seen_arr > gc.free_beyond_m + 1e-9)
-            open_ = np.where(looked, tight, 0.0)
+            # the wide margin where it leaves room to creep: the small one is for a doorway
+            roomy = np.where(looked, clear, 0.0)
+            wide_room = roomy >= gc.stop_distance_m + gc.creep_room_m + gc.unblock_room_m
+            open_ = np.where(wide_room, roomy, -np.inf) if wide_room.any() else np.where(looked, tight, 0.0)
             best = int(np.argmax(np.minimum(open_, gc.lookahead_m) + 0.2 * np.minimum(np.minimum(open_, seen_arr), gc.lookahead_m)
                                  - 0.05 * off_goal))
             return Choice(float(angles[best]), float(open_[best]), False, True, _section(sec_angles, angles[best]),
-                          sums, None if seen is None else float(seen[best]), True)
+                          sums, None if seen is None else float(seen[best]), not wide_room.any())
         cand = best_total
         best = int(np.argmax(cand))
         if self._current is not None:

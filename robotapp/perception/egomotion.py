@@ -15,6 +15,28 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def mean_rate(g0: GyroSample, g1: GyroSample, t0_ns: int, t1_ns: int) -> float:
+    """The mean yaw rate over [t0, t1] from two gyro samples, linear between them and held
+    beyond. A gyro is read once a tick: its newest rate alone, held over the whole step, leads
+    the heading by half a step of every change of turn rate (doorway, turning into the
+    junction: 0.1-0.2 degrees over a 0.1 s flow span, 1 px at the image's edge)."""
+    a, b = g0.t_ns, g1.t_ns
+    w0, w1 = g0.yaw_rate_rps, g1.yaw_rate_rps
+    if t1_ns <= t0_ns:
+        return w1
+
+    def at(t: float) -> float:
+        if b <= a or t >= b:
+            return w1
+        if t <= a:
+            return w0
+        return w0 + (w1 - w0) * (t - a) / (b - a)
+    # the rate is piecewise linear with knots at a and b: the trapezoid rule between knots is exact
+    knots = [t0_ns] + [k for k in (a, b) if t0_ns < k < t1_ns] + [t1_ns]
+    area = sum(0.5 * (at(p) + at(q)) * (q - p) for p, q in zip(knots, knots[1:]))
+    return area / (t1_ns - t0_ns)
+
+
 class ComplementaryFilter:
     """Heading from the gyro's fine rate corrected towards odometry's drift-free heading:
     d(psi)/dt = gyro + kp*e + ki*integral(e), e = psi_odo - psi (seed 001 fig. 3). The
@@ -53,6 +75,7 @@ class Egomotion:
         self.speed_mps = 0.0
         self.yaw_rate_rps = 0.0
         self._last_enc: EncoderSample | None = None
+        self._gyro: tuple[GyroSample, GyroSample] | None = None    # the two newest distinct samples
         self._ring_t = np.zeros(self.RING, np.int64)
         self._ring_pose = np.zeros((self.RING, 3))
         self._n = 0
@@ -78,6 +101,7 @@ class Egomotion:
             return
         self._last_enc = enc
         if last is None:
+            self._gyro = None if gyro is None else (gyro, gyro)
             self._push(enc.t_ns)
             return
         dt = (enc.t_ns - last.t_ns) / 1e9
@@ -88,10 +112,22 @@ class Egomotion:
         dr = (enc.right_rad - last.right_rad) * r
         ds = 0.5 * (dl + dr)
         dpsi_odo = (dr - dl) / b
+        odo_heading0 = self.odo_heading_rad      # the filter compares the two headings at the step's start
         self.odo_heading_rad += dpsi_odo
-        gyro_rate = gyro.yaw_rate_rps if gyro is not None else dpsi_odo / dt
+        if gyro is not None:
+            g = self._gyro
+            if g is None or gyro.t_ns - g[1].t_ns > 2 * (enc.t_ns - last.t_ns):
+                g = (gyro, gyro)        # no sample just before this one (start, a gap): held
+            elif gyro.seq != g[1].seq:
+                g = (g[1], gyro)
+            self._gyro = g
+            gyro_rate = mean_rate(g[0], g[1], last.t_ns, enc.t_ns)
+        else:
+            gyro_rate = dpsi_odo / dt
         psi0 = self.cf.heading_rad
-        self.yaw_rate_rps = self.cf.update(gyro_rate, self.odo_heading_rad, dt)
+        rate = self.cf.update(gyro_rate, odo_heading0, dt)
+        # the turn rate now, for extrapolation: the newest sample, not the interval's mean
+        self.yaw_rate_rps = rate + (gyro.yaw_rate_rps - gyro_rate if gyro is not None else 0.0)
         mid = psi0 + 0.5 * (self.cf.heading_rad - psi0)   # midpoint rule for the arc
         self.x_m += ds * math.cos(mid)
         self.y_m += ds * math.sin(mid)

@@ -91,10 +91,9 @@ class PerceptionConfig:
     ground_speed_worker_timeout_s: float = setting(1.0, gt=0, doc="a ground-speed call not answered this long is "
                                                    "a fault of ground speed (it only slows the robot)")
     # where the floor was seen free (pipeline.py)
-    floor_at_ray: bool = setting(False, doc="floor seen free is placed where each floor point's ray meets the floor "
-                                            "(exact), not at its flow depth (with little flow, several times too "
-                                            "far: floor seen free behind a wall). Off until the doorway's junction "
-                                            "is handled with it (README, 'Robustness across seeds')")
+    floor_at_ray: bool = setting(True, doc="floor seen free is placed where each floor point's ray meets the floor "
+                                           "(exact), not at its flow depth (with little flow, several times too "
+                                           "far: floor seen free behind a wall, or under a person standing in front)")
     # flow vectors on what the people detector saw move (movers.py)
     mover_veto: bool = setting(True, doc="a vector on a pixel the people detector saw move, far nearer than its column's "
                                "floor contact allows, is no obstacle (someone crossing far ahead read as a pole in front)")

@@ -437,3 +437,29 @@ def test_floor_behind_every_heading_changes_nothing(span_deg):
     alone = [seen_free_many_m(floor, np.array([h]), *args)[0] for h in headings]
     assert np.array_equal(many, alone)
     assert len(set(many.round(3))) > 2
+
+
+
+def test_creeping_keeps_the_wide_margin_where_a_way_has_room_for_it():
+    """crossing, 19 s: no way was safe (the floor seen free too short), and the robot crept at
+    min speed along the way that was open with the small doorway margin only, 0.2 m past a
+    person who stood in front of it. The small margin is for a way that has nothing wider."""
+    from robotapp.guidance.free import clearance_m
+    fr = Guidance(GC, DRIVE, (320, 240), Ear()).free
+    floor_just_ahead = np.array([(fr.front_m + 0.05, y) for y in np.linspace(-1.0, 1.0, 21)])
+    # a person (0.22 m round) 1 m ahead, their side just beyond the tight lane straight on
+    cy = fr.tight_half_width_m + 0.03 + 0.22
+    person = [(1.0 + 0.22 * math.cos(a), cy + 0.22 * math.sin(a)) for a in np.linspace(0, 2 * math.pi, 24)]
+    p = percept(person)
+    p.free_points = floor_just_ahead
+    assert fr.clearance(p.memory_points, 0.0) < 0.8                                 # the wide lane meets them
+    assert clearance_m(p.memory_points, 0.0, fr.tight_half_width_m, fr.front_m, GC.lookahead_m) == GC.lookahead_m
+    c = fr.choose(p, 0.0, 0.0, 0.0)
+    assert not c.safe and not c.tight
+    assert fr.clearance(p.memory_points, c.heading_rel_rad) >= GC.stop_distance_m + GC.creep_room_m + GC.unblock_room_m
+    # with no room for the wide margin anywhere (a gap just wider than the body), the tight way is crept along
+    sides = [(x, y) for x in np.linspace(0.3, 3.0, 60) for y in (-fr.tight_half_width_m - 0.02, cy - 0.2)]
+    p = percept(person + sides)
+    p.free_points = floor_just_ahead
+    c = fr.choose(p, 0.0, 0.0, 0.0)
+    assert not c.safe and c.tight and abs(c.heading_rel_rad) < math.radians(3)

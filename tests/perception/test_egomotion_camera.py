@@ -5,7 +5,7 @@ import numpy as np
 from hal.interfaces import EncoderSample, GyroSample
 from hal.settings import CameraSettings, DriveSettings
 from robotapp.perception.camera import CameraModel
-from robotapp.perception.egomotion import ComplementaryFilter, Egomotion
+from robotapp.perception.egomotion import ComplementaryFilter, Egomotion, mean_rate
 
 
 def test_forward_motion_of_a_level_camera_is_along_its_axis():
@@ -54,3 +54,31 @@ def test_odometry_arc():
     assert math.isclose(x, math.sin(0.5), abs_tol=2e-3) and math.isclose(y, 1 - math.cos(0.5), abs_tol=2e-3)
     dx, dy, dyaw = ego.motion_between(int(0.5e9), int(1e9))
     assert math.isclose(dyaw, 0.25, abs_tol=5e-3) and dx > 0.24
+
+
+def test_a_turn_that_speeds_up_is_integrated_without_a_lead():
+    """The loop reads the gyro once a tick (30 Hz). Holding the newest rate over the whole
+    step would lead the heading by half a step of every change of turn rate: 0.015 rad after
+    0.3 s at 3 rad/s^2, which is 4 px at the image's edge. Its samples are linear between them."""
+    drive = DriveSettings(wheel_radius_m=0.05, track_width_m=0.3)
+    ego = Egomotion(drive, 0.5, 0.05)
+    alpha, dt, b = 3.0, 1 / 30, drive.track_width_m / 2
+    for k in range(10):
+        t = k * dt
+        psi = 0.5 * alpha * t * t                 # turning on the spot, faster and faster
+        ego.update(EncoderSample(int(round(t * 1e9)), k + 1, -psi * b / 0.05, psi * b / 0.05, 0, 0),
+                   GyroSample(int(round(t * 1e9)), k + 1, alpha * t))
+    t_end = int(round(9 * dt * 1e9))
+    assert math.isclose(ego.pose_at(t_end)[2], 0.5 * alpha * (9 * dt) ** 2, abs_tol=2e-4)
+    _, _, dyaw = ego.motion_between(int(round(6 * dt * 1e9)), t_end)     # a three-frame flow span
+    assert math.isclose(dyaw, 0.5 * alpha * ((9 * dt) ** 2 - (6 * dt) ** 2), abs_tol=1e-4)
+    assert math.isclose(ego.yaw_rate_rps, alpha * 9 * dt, abs_tol=1e-3)   # the rate now, for extrapolation
+
+
+def test_the_mean_rate_between_two_samples_is_their_line_held_beyond_them():
+    g0, g1 = GyroSample(100, 1, 1.0), GyroSample(200, 2, 3.0)
+    assert math.isclose(mean_rate(g0, g1, 100, 200), 2.0)
+    assert math.isclose(mean_rate(g0, g1, 150, 200), 2.5)
+    assert math.isclose(mean_rate(g0, g1, 150, 250), (0.5 * (2.0 + 3.0) * 50 + 3.0 * 50) / 100)
+    assert math.isclose(mean_rate(g0, g1, 0, 100), 1.0)
+    assert math.isclose(mean_rate(g1, g1, 0, 100), 3.0)

@@ -18,7 +18,8 @@ def test_each_seed_is_its_own_sim_run_and_the_table_reads_its_report(tmp_path, s
         report = json.loads((tmp_path / "runs" / f"test-{seed}" / "report.json").read_text())
         assert report["seed"] == seed and report["sim_time_s"] < 2.0
     assert data["summary"] == {"runs": 2, "errors": 0, "with_collision": 0.0, "robot_collision": 0.0,
-                               "robot_moving_collision": 0.0, "user_collision": 0.0, "success": 0.0,
+                               "robot_moving_collision": 0.0, "user_collision": 0.0, "en_route_collision": 0.0,
+                               "success": 0.0,
                                "success_s_median": None}
     assert "2 runs" in capsys.readouterr().out
 
@@ -39,12 +40,15 @@ def test_the_summary_counts_runs_not_collisions():
             {"scenario": "a", "seed": 1, "collisions": [{"t_s": 3.0, "who": "user", "what": "box", "standing": True}],
              "success": True, "success_s": 20.0},
             {"scenario": "a", "seed": 2, "collisions": [], "success": False, "success_s": None},
-            {"scenario": "a", "seed": 3, "collisions": [{"t_s": 4.0, "who": "robot", "what": "person:1", "standing": True}],
+            {"scenario": "a", "seed": 3, "collisions": [{"t_s": 40.0, "who": "robot", "what": "person:1", "standing": True}],
              "success": True, "success_s": 30.0},
-            {"scenario": "a", "seed": 4, "error": "boom"}]
+            {"scenario": "a", "seed": 4, "error": "boom"},
+            {"scenario": "a", "seed": 5, "collisions": [{"t_s": 4.0, "who": "user", "what": "wall", "standing": False}],
+             "success": False, "success_s": None}]
     s = bench_seeds.summary(rows)
-    assert s == {"runs": 5, "errors": 1, "with_collision": 0.75, "robot_collision": 0.5, "robot_moving_collision": 0.25,
-                 "user_collision": 0.25, "success": 0.75, "success_s_median": 20.0}
+    # before reaching success: seeds 0 (1 s < 10 s), 1 (3 s < 20 s) and 5 (never reached); not 3 (40 s > 30 s)
+    assert s == {"runs": 6, "errors": 1, "with_collision": 0.8, "robot_collision": 0.4, "robot_moving_collision": 0.2,
+                 "user_collision": 0.4, "en_route_collision": 0.6, "success": 0.6, "success_s_median": 20.0}
 
 
 def test_a_collision_is_standing_only_when_the_robot_neither_drove_nor_turned():

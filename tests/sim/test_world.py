@@ -228,6 +228,28 @@ def test_a_person_who_gives_way_stops_short_of_a_robot_standing_in_their_way(sim
     assert p.position(world.t_ns)[1] == pytest.approx(min(-3.0 + t_walk, 3.0), abs=1e-6)
 
 
+def test_a_person_who_gives_way_passes_a_standing_robot_with_room_or_waits(sim_hal, scenario_file):
+    """A pedestrian passes what stands in their way with some room (GIVE_WAY_PASS_M), not
+    brushing it: crossing, 17 s, one walked past the standing robot 0.1 m from its body."""
+    def walk_past(extra_m: float):
+        _, _, cfg = sim_hal(scenario_file({**WALL_AHEAD, "walls": []}))
+        d = cfg.settings("drive")
+        reach = 0.22 + math.hypot(d.footprint_width_m, d.footprint_length_m) / 2
+        # head-on along the robot's left, their centre reach + extra_m off its bounding circle's centre line
+        data = {**WALL_AHEAD, "walls": [], "people": [{"waypoints": [[4.0, reach + extra_m], [-4.0, reach + extra_m]],
+                                                       "speed_mps": 1.0, "gives_way": True}]}
+        hal, world, _ = sim_hal(scenario_file(data, "past"))
+        run_for(hal, 6.0)
+        return world, [e for e in world.events if e["kind"] == "person-gives-way"]
+
+    world, waits = walk_past(0.15)                     # would brush past 0.15 m from it: waits
+    assert waits and not world.collisions
+    assert world.people[0].position(world.t_ns)[0] > 0.5          # stood in front of the robot
+    world, waits = walk_past(0.45)
+    assert not waits and not world.collisions
+    assert world.people[0].position(world.t_ns)[0] < -1.0         # walked on past it
+
+
 def test_a_person_who_does_not_give_way_walks_into_the_standing_robot(sim_hal, scenario_file):
     hal, world, _ = sim_hal(scenario_file(_crosser(False)))
     hal.drive.set_velocity(0.5, 0.0)
