@@ -169,7 +169,9 @@ def test_pwm_missing_chip_is_disconnected(tmp_path):
 
 # ------------------------------------------------------------------ Dynamixel
 
-def _wait(cond, what, timeout_s=5.0):
+def _wait(cond, what, timeout_s=15.0):
+    # a deadline for what must happen eventually, not a timing: generous, for a loaded machine
+    # (the overload test missed 5 s once while a two-job bench ran beside the suite)
     deadline = time.monotonic() + timeout_s
     while not cond():
         if time.monotonic() > deadline:
