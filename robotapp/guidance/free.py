@@ -263,11 +263,12 @@ class FreeRoving:
             # the wide margin where it leaves room to creep: the small one is for a doorway
             roomy = np.where(looked, clear, 0.0)
             wide_room = roomy >= gc.stop_distance_m + gc.creep_room_m + gc.unblock_room_m
-            open_ = np.where(wide_room, roomy, -np.inf) if wide_room.any() else np.where(looked, tight, 0.0)
+            only_tight = not wide_room.any()
+            open_ = np.where(looked, tight, 0.0) if only_tight else np.where(wide_room, roomy, -np.inf)
             best = int(np.argmax(np.minimum(open_, gc.lookahead_m) + 0.2 * np.minimum(np.minimum(open_, seen_arr), gc.lookahead_m)
                                  - 0.05 * off_goal))
             return Choice(float(angles[best]), float(open_[best]), False, True, _section(sec_angles, angles[best]),
-                          sums, None if seen is None else float(seen[best]), not wide_room.any())
+                          sums, None if seen is None else float(seen[best]), only_tight)
         cand = best_total
         best = int(np.argmax(cand))
         if self._current is not None:

@@ -439,7 +439,6 @@ def test_floor_behind_every_heading_changes_nothing(span_deg):
     assert len(set(many.round(3))) > 2
 
 
-
 def test_creeping_keeps_the_wide_margin_where_a_way_has_room_for_it():
     """crossing, 19 s: no way was safe (the floor seen free too short), and the robot crept at
     min speed along the way that was open with the small doorway margin only, 0.2 m past a

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hal.errors import DeviceDisconnected
+from robotapp.config import load_board
 from tests.sim.conftest import MS, WALL_AHEAD
 
 
@@ -231,10 +232,10 @@ def test_a_person_who_gives_way_stops_short_of_a_robot_standing_in_their_way(sim
 def test_a_person_who_gives_way_passes_a_standing_robot_with_room_or_waits(sim_hal, scenario_file):
     """A pedestrian passes what stands in their way with some room (GIVE_WAY_PASS_M), not
     brushing it: crossing, 17 s, one walked past the standing robot 0.1 m from its body."""
+    d = load_board("boards/sim.toml").settings("drive")
+    reach = 0.22 + math.hypot(d.footprint_width_m, d.footprint_length_m) / 2
+
     def walk_past(extra_m: float):
-        _, _, cfg = sim_hal(scenario_file({**WALL_AHEAD, "walls": []}))
-        d = cfg.settings("drive")
-        reach = 0.22 + math.hypot(d.footprint_width_m, d.footprint_length_m) / 2
         # head-on along the robot's left, their centre reach + extra_m off its bounding circle's centre line
         data = {**WALL_AHEAD, "walls": [], "people": [{"waypoints": [[4.0, reach + extra_m], [-4.0, reach + extra_m]],
                                                        "speed_mps": 1.0, "gives_way": True}]}
