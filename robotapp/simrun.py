@@ -717,7 +717,8 @@ def speech_report(log: dict | None, events: list[dict], drive_commands, t0_ns: i
     the robot's command, and end_to_command_ms, from the true end of speech to the tick that
     handled the command. A phrase is recognised when one of its results became the phrase's
     own command. For "stop": zero_speed_s, the first zero drive command at or after the
-    result was ready, and ticks_late, the ticks between the two (0: the first tick)."""
+    tick that heard it, and ticks_late, the ticks between the two (0: that tick). Whether that
+    tick was the first after the result was ready is handled_s against recognised_s."""
     from robotapp.interaction.commands import parse_command
     if log is None:
         return None
@@ -738,12 +739,14 @@ def speech_report(log: dict | None, events: list[dict], drive_commands, t0_ns: i
                            handled_s=ev["t_s"], end_to_command_ms=round((ev["t_s"] - p["end_s"]) * 1000, 1))
                 latencies.append(row["end_to_command_ms"])
                 break
-        if want == "stop" and row["recognised_s"] is not None:
-            ready = row["recognised_s"] - 1e-4          # times are rounded to 0.1 ms
-            zero = next((t for t, z, _ in drive if t >= ready and z), None)
-            before = [cmd for t, _, cmd in drive if t < ready]
+        if want == "stop" and row["handled_s"] is not None:
+            # from the tick that heard it: recognised_s is rounded to 0.1 ms, so a tick up to
+            # 0.15 ms before the result was ready would count as late; ticks are 33 ms apart
+            heard_at = row["handled_s"] - 1e-4
+            zero = next((t for t, z, _ in drive if t >= heard_at and z), None)
+            before = [cmd for t, _, cmd in drive if t < heard_at]
             row.update(zero_speed_s=round(zero, 4) if zero is not None else None,
-                       ticks_late=None if zero is None else sum(ready <= t < zero - 1e-4 for t, _, _ in drive),
+                       ticks_late=None if zero is None else sum(heard_at <= t < zero - 1e-4 for t, _, _ in drive),
                        wheel_rps_before=list(before[-1]) if before else None,
                        end_to_zero_ms=None if zero is None else round((zero - p["end_s"]) * 1000, 1))
         rows.append(row)

@@ -168,3 +168,25 @@ def test_stop_gives_zero_speed_on_the_first_tick_after_recognition(voice, tmp_pa
     assert fault["kind"] == "asr-crash" and fault["detected_s"] is not None
     assert any(e["kind"] == "safety" and e["verdict"] == "fault" for e in ev)
     assert_told_in_order(ev)
+
+
+def test_a_stop_ready_just_after_a_tick_is_not_counted_late_by_the_report():
+    """recognised_s is rounded to 0.1 ms: a result ready 0.04 ms after a tick must not count
+    that tick (which could not have heard it) as a tick late. (It did, once in CI.)"""
+    from robotapp.simrun import speech_report
+    t0 = 1_000_000_000
+    ticks = [t0 + k * TICK_NS for k in range(120)]
+    ready_ns = ticks[100] + 40_000                       # between ticks 100 and 101
+    drive = [(t, (0.0, 0.0) if t >= ticks[101] else (2.0, 2.0)) for t in ticks]
+    s = lambda ns: round((ns - t0) / 1e9, 4)            # noqa: E731  (as the sim's records)
+    log = {"path": "recogniser", "unmatched": [], "phrases": [{
+        "text": "stop", "repeat": 0, "start_s": 2.9, "first_start_s": 2.9, "end_s": 3.2,
+        "heard": [{"text": "stop", "confidence": 0.9, "recognised_s": s(ready_ns), "polled_s": s(ticks[101])}]}]}
+    events = [{"t_s": s(ticks[101]), "kind": "heard", "text": "stop", "command": "stop"}]
+    (stop,) = speech_report(log, events, drive, t0)["phrases"]
+    assert stop["handled_s"] == s(ticks[101]) and stop["zero_speed_s"] == stop["handled_s"]
+    assert stop["ticks_late"] == 0 and stop["wheel_rps_before"] == [2.0, 2.0]
+    # a robot that goes on driving for a tick after hearing it is late by one
+    late = [(t, (0.0, 0.0) if t >= ticks[102] else (2.0, 2.0)) for t in ticks]
+    (stop,) = speech_report(log, events, late, t0)["phrases"]
+    assert stop["ticks_late"] == 1 and stop["zero_speed_s"] == s(ticks[102])
