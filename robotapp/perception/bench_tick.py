@@ -27,15 +27,15 @@ from robotapp.perception.params import PerceptionConfig
 from robotapp.perception.pipeline import Perception
 from robotapp.perception.synthetic import wall_sequence
 
-STAGES = ("flow_ms", "tensor_ms", "derotation_ms", "foe_ms", "depth_ms", "map_ms", "histogram_ms", "decision_ms",
-          "moving_ms", "moving_mean_ms", "ground_ms", "total_ms", "cpu_ms")
+STAGES = ("flow_ms", "tensor_ms", "derotation_ms", "foe_ms", "depth_ms", "short_ms", "map_ms", "histogram_ms",
+          "decision_ms", "moving_ms", "moving_mean_ms", "ground_ms", "total_ms", "cpu_ms")
 
 
-def run_one(method: str, width: int, height: int, frames: int) -> dict | None:
+def run_one(method: str, width: int, height: int, frames: int, pc: PerceptionConfig | None = None) -> dict | None:
     base = CameraSettings()
     cam = CameraModel.from_settings(base).scaled(width, height)
     drive = DriveSettings()
-    pc = PerceptionConfig()
+    pc = PerceptionConfig() if pc is None else pc
     per = Perception(base, drive, pc, method, cam=cam)
     if per.tracker.name != method:
         return None
@@ -89,11 +89,16 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="robotapp bench tick", description=__doc__)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--methods", default="seed,corners,lk")
+    ap.add_argument("--seed-short-gap-px", type=int, default=0,
+                    help="also the seed tracker with [perception] seed_short_gap_px this (row 'seed+1f')")
     args = ap.parse_args(argv)
+    runs = [(m, PerceptionConfig()) for m in args.methods.split(",")]
+    if args.seed_short_gap_px > 0:
+        runs.append(("seed+1f", PerceptionConfig(seed_short_gap_px=args.seed_short_gap_px)))
     print(f"{'method':8} {'size':8} {'vectors':>7} " + " ".join(f"{s[:-3]:>10}" for s in STAGES) + "   (ms, median)")
     for width, height in ((320, 240), (640, 480)):
-        for method in args.methods.split(","):
-            r = run_one(method, width, height, args.frames)
+        for method, pc in runs:
+            r = run_one(method.split("+")[0], width, height, args.frames, pc)
             if r is None:
                 print(f"{method:8} {width}x{height:<4} flow core not installed (robotapp.flow.FlowCore)")
                 continue

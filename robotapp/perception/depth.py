@@ -20,7 +20,7 @@ cosine on an edge; a point whose edge runs along its radial direction has no dep
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -34,7 +34,7 @@ from robotapp.perception.trackers import FlowField
 class FoeEstimate:
     x_px: float             # in the (undistorted) image of the base frame
     y_px: float
-    source: str             # "measured" | "predicted" | "none"
+    source: str             # "measured" | "predicted" | "carried" (from another field) | "none"
     quality: float          # 0..1: direction spread x inlier share (0 when predicted)
     inliers: float
     n: int
@@ -62,6 +62,16 @@ class DepthResult:
     radial_info: np.ndarray | None = None  # share of the image structure along the radial direction (0..1)
     floor_xy_m: np.ndarray | None = None   # (n,2) robot frame: where the ray meets the floor (nan above the
                                            # horizon; all nan unless [perception] floor_at_ray)
+
+    def joined(self, other: "DepthResult") -> "DepthResult":
+        """This result with another field's vectors after its own (FlowField.short); the FOE
+        and the camera's speed stay this one's."""
+        parts = {}
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            parts[f.name] = np.concatenate([a, b]) if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) else a
+        parts["n"] = self.n + other.n
+        return DepthResult(**parts)
 
 
 def normalised_points(cam: CameraModel, field: FlowField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -224,16 +234,28 @@ class DepthStage:
         return (f * T_c[0] / T_c[2], f * T_c[1] / T_c[2])
 
     def run(self, field: FlowField, R_c: np.ndarray, T_c: np.ndarray, trust_depth: bool,
-            watch: "Stopwatch | None" = None) -> DepthResult:
+            watch: "Stopwatch | None" = None, foe_offset_px: tuple[float, float] | None = None) -> DepthResult:
         """T_c, R_c: the newest camera's position and orientation in base-camera coordinates
-        (from egomotion)."""
+        (from egomotion). foe_offset_px: take the FOE as predicted plus this offset, with no
+        rotation refinement (a few vectors over another span than a field already measured)."""
         # nan and inf are expected (points at or behind the FOE, rays above the horizon): one
         # errstate for the whole stage is cheaper than one per expression
         with np.errstate(divide="ignore", invalid="ignore"):
-            return self._run(field, R_c, T_c, trust_depth, watch)
+            return self._run(field, R_c, T_c, trust_depth, watch, foe_offset_px)
+
+    def run_short(self, main: DepthResult, field: FlowField, R_c: np.ndarray, T_c: np.ndarray,
+                  T_main: np.ndarray, trust_depth: bool) -> DepthResult:
+        """Depth of a field over a shorter span (FlowField.short) with the FOE that the main
+        field measured: its offset from the prediction carried over (a handful of vectors
+        gives no FOE of its own). The rotation fix is the main field's business."""
+        pred = self.predicted_foe_px(T_main)
+        off = (0.0, 0.0)
+        if pred is not None and main.foe.source == "measured":
+            off = (main.foe.x_px - pred[0], main.foe.y_px - pred[1])
+        return self.run(field, R_c, T_c, trust_depth, None, off)
 
     def _run(self, field: FlowField, R_c: np.ndarray, T_c: np.ndarray, trust_depth: bool,
-             watch: "Stopwatch | None") -> DepthResult:
+             watch: "Stopwatch | None", foe_offset_px: tuple[float, float] | None) -> DepthResult:
         pc, cam = self.pc, self.cam
         tick = watch.lap if watch is not None else (lambda name: None)
         n = field.size
@@ -248,7 +270,7 @@ class DepthStage:
             lam_min = 0.5 - np.sqrt(np.maximum(0.25 - (T[:, 0] * T[:, 2] - T[:, 1] ** 2), 0.0))
             w_foe = w_foe * np.clip(2 * lam_min, 0.0, 1.0)
         self.rotation_fix_rad = np.zeros(2)
-        if pred is not None and pc.rot_refine and n:
+        if pred is not None and pc.rot_refine and n and foe_offset_px is None:
             axes = (-cam.down_c, np.array([1.0, 0.0, 0.0]))   # the robot's yaw axis, the camera's pitch axis
             delta = refine_rotation(x0 * f, y0 * f, x1, y1, f, w_foe, pred, axes, pc)
             if np.any(delta != 0):
@@ -261,7 +283,9 @@ class DepthStage:
         du, dv = px1 - px0, py1 - py0
         tick("derotation_ms")
         foe = FoeEstimate(np.nan, np.nan, "none", 0.0, 0.0, n)
-        if pred is not None:
+        if pred is not None and foe_offset_px is not None:
+            foe = FoeEstimate(pred[0] + foe_offset_px[0], pred[1] + foe_offset_px[1], "carried", 0.0, 0.0, n)
+        elif pred is not None:
             foe = FoeEstimate(pred[0], pred[1], "predicted", 0.0, 0.0, n)
             ex, ey, spread, inl, ok = estimate_foe(px0, py0, du, dv, w_foe, pred, pc)
             if (ok and spread >= pc.foe_min_spread and inl >= pc.foe_min_inliers

@@ -35,6 +35,8 @@ class PerceptionConfig:
     seed_levels: int = setting(3, ge=1, le=5)
     seed_min_gradient: int = setting(12, ge=0)
     seed_fb_check: bool = setting(True, doc="seed: forward-backward check of every match (twice the flow time)")
+    seed_short_gap_px: int = setting(0, ge=0, doc="seed: one-frame vectors where a grid cell this wide (16 px) has "
+                                     "no longer one (a near thing moves beyond the core's reach); 0: off (README)")
     seed_max_rotation_px: float = setting(12.0, gt=0, doc="seed: a vector spans fewer frames when the rotation would move it more")
     # FOE (robust least squares with the egomotion prediction as a prior)
     foe_min_vectors: int = setting(20, ge=3, doc="fewer translational vectors: use the predicted FOE")
@@ -44,7 +46,9 @@ class PerceptionConfig:
     foe_prior_px: float = setting(4.0, gt=0, doc="uncertainty of the FOE predicted from egomotion")
     flow_noise_px: float = setting(0.25, gt=0, doc="flow noise, for weights and gates")
     # residual rotation from the flow (what the gyro and odometry got wrong)
-    rot_refine: bool = setting(True, doc="estimate the residual yaw and pitch of each flow interval from the flow")
+    rot_refine: bool = setting(True, doc="estimate the residual yaw and pitch of each flow interval from the flow "
+                               "(for a body that pitches, which the yaw gyro does not see; on a weak field it "
+                               "fits matching errors instead: see the README)")
     rot_prior_rad: float = setting(0.01, gt=0, doc="prior spread of the residual rotation")
     rot_max_rad: float = setting(0.03, gt=0, doc="largest residual rotation accepted")
     # depth and TTC (seed 000 section 3, seed 001 eq. 6-8 and section 8)

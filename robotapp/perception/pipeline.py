@@ -49,6 +49,7 @@ class Percept:
     _hist: SafetyHistogram | None = None
     free_points: np.ndarray | None = None   # (F,2) robot frame: floor seen free (remembered); None: not measured
     view_vectors: int | None = None     # flow vectors in the middle half of the image (None: not measured)
+    short_vectors: int = 0              # the last this many vectors span one frame (FlowField.short)
     view_bearing_rad: np.ndarray | None = None  # bearing of every flow vector (left positive): where the view has texture
     settled_points: np.ndarray | None = None    # (S,2) robot frame: the memory's settled cells, once asked for
     settled_fn: object = None                   # ... made by this on demand (rarely needed: not on every frame)
@@ -145,6 +146,13 @@ class Perception:
         R_c, T_c = cam.relative_motion(dx, dy, dyaw)
         trust = forward and speed >= pc.min_depth_speed_mps
         res = self.depth.run(fld, R_c, T_c, trust, watch)
+        short = fld.short
+        if short is not None and short.size:          # one-frame vectors after the rest
+            short.tensor = structure_tensor(gray, short.x1, short.y1, pc.tensor_half_px)
+            sR_c, sT_c = cam.relative_motion(*self.ego.motion_between(short.t0_ns, short.t1_ns))
+            res = res.joined(self.depth.run_short(res, short, sR_c, sT_c, T_c, trust))
+            fld = fld.joined(short)
+            watch.lap("short_ms")
         if pc.mover_veto and movers is not None:
             # obstacle vectors that are phantoms of what moves (movers.py) are no obstacles
             ob = np.nonzero(res.obstacle)[0]
@@ -176,6 +184,7 @@ class Perception:
                     fld.x0.astype(np.float32), fld.y0.astype(np.float32),
                     (fld.x1 - fld.x0).astype(np.float32), (fld.y1 - fld.y0).astype(np.float32),
                     depth_points, res.ttc_s, res.foe, speed, trust, obst, mem, ang, prox, tm, pc, res)
+        p.short_vectors = 0 if short is None else short.size
         p.view_vectors = int(np.count_nonzero(np.abs(fld.x1 - cam.width / 2) < cam.width / 4))
         ux1, _ = cam.undistort_px(fld.x1, fld.y1)
         p.view_bearing_rad = np.arctan2(cam.cx - ux1, cam.fx)     # from the camera; its pitch barely changes it

@@ -31,10 +31,17 @@ class FlowField:
     t0_ns: int              # capture time of the base frame
     t1_ns: int
     tensor: np.ndarray | None = None   # (n,3) Mxx, Mxy, Myy: local structure tensor, trace 1 (aperture)
+    short: "FlowField | None" = None   # one-frame vectors where this (longer) field has none (seed)
 
     @property
     def size(self) -> int:
         return int(self.x0.size)
+
+    def joined(self, other: "FlowField") -> "FlowField":
+        """This field's vectors and then another's, with this one's times (the points say
+        where they are; each field's own times are for its depth)."""
+        cols = (np.concatenate([getattr(self, k), getattr(other, k)]) for k in ("x0", "y0", "x1", "y1", "weight"))
+        return FlowField(*cols, self.t0_ns, self.t1_ns)
 
     @classmethod
     def empty(cls, t0_ns: int = 0, t1_ns: int = 0) -> "FlowField":
@@ -69,6 +76,7 @@ class SeedTracker:
         self.backend = getattr(self.core, "backend", "auto")
         self.span = pc.track_frames
         self.fb_max_px = pc.fb_max_px if pc.seed_fb_check else None
+        self.short_gap_px = pc.seed_short_gap_px if pc.seed_short_gap_px > 0 else None
         self._frames: collections.deque = collections.deque(maxlen=self.span + 1)   # (gray, t_ns)
 
     def reset(self) -> None:
@@ -80,6 +88,15 @@ class SeedTracker:
             return None
         span = min(self.span, len(self._frames) - 1, max(1, max_span) if max_span is not None else self.span)
         prev = self._frames[-1 - span]
+        fld = self._match(prev, gray, t_ns)
+        if span > 1 and self.short_gap_px is not None:
+            fld.short = self._short(fld, gray, t_ns)
+            if not fld.size:               # nothing held over the span (the view filled by a near thing)
+                return fld.short
+        return fld
+
+    def _match(self, prev: tuple, gray: np.ndarray, t_ns: int) -> FlowField:
+        """The core's own points of `prev` matched into `gray`, forward-backward checked."""
         f = self.core.compute(prev[0], gray, points=None)
         x = np.asarray(f.x, np.float64)
         y = np.asarray(f.y, np.float64)
@@ -88,29 +105,52 @@ class SeedTracker:
         x1 = x + np.asarray(f.u, np.float64)
         y1 = y + np.asarray(f.v, np.float64)
         if self.fb_max_px is not None and ok.any():
-            # forward-backward check (as seed 002 does for LK): track the matched points back;
-            # a match that does not return to where it started is dropped. The core takes
-            # integer points, so the round trip is compared after the rounding shift.
-            h, w = gray.shape
-            x1_ok, y1_ok = x1[ok], y1[ok]
-            pts = stack_columns(np.clip(np.round(x1_ok), 0, w - 1), np.clip(np.round(y1_ok), 0, h - 1)).astype(np.int32)
-            b = self.core.compute(gray, prev[0], points=pts)
-            bu, bv = np.full(len(pts), np.nan), np.full(len(pts), np.nan)
-            if len(b.x):                       # match the returned vectors to the points asked for
-                bkey = np.asarray(b.y, np.int64) * w + np.asarray(b.x, np.int64)
-                order = np.argsort(bkey)
-                pkey = pts[:, 1].astype(np.int64) * w + pts[:, 0]
-                bkey_sorted = bkey[order]
-                j = np.clip(np.searchsorted(bkey_sorted, pkey), 0, len(order) - 1)
-                hit = bkey_sorted[j] == pkey
-                bu[hit] = np.asarray(b.u, np.float64)[order][j[hit]]
-                bv[hit] = np.asarray(b.v, np.float64)[order][j[hit]]
-            with np.errstate(invalid="ignore"):
-                fb = np.hypot(x1_ok + bu - x[ok], y1_ok + bv - y[ok])
-                ok[ok] = fb <= self.fb_max_px      # nan (no vector came back) compares False: dropped
+            ok[ok] = self._returns(gray, prev[0], x[ok], y[ok], x1[ok], y1[ok])
         q_ok = q[ok]
         scale = _median(q_ok) if q_ok.size else 1.0
         return FlowField(x[ok], y[ok], x1[ok], y1[ok], np.minimum(q_ok / max(scale, 1.0), 3.0), prev[1], t_ns)
+
+    def _returns(self, gray: np.ndarray, prev: np.ndarray, x: np.ndarray, y: np.ndarray, x1: np.ndarray,
+                 y1: np.ndarray) -> np.ndarray:
+        """The forward-backward check (as seed 002 does for LK): the matched points tracked
+        back; True where a match returns to where it started. The core takes integer points,
+        so the round trip is compared after the rounding shift."""
+        h, w = gray.shape
+        pts = stack_columns(np.clip(np.round(x1), 0, w - 1), np.clip(np.round(y1), 0, h - 1)).astype(np.int32)
+        b = self.core.compute(gray, prev, points=pts)
+        bu, bv = np.full(len(pts), np.nan), np.full(len(pts), np.nan)
+        if len(b.x):                       # match the returned vectors to the points asked for
+            bkey = np.asarray(b.y, np.int64) * w + np.asarray(b.x, np.int64)
+            order = np.argsort(bkey)
+            pkey = pts[:, 1].astype(np.int64) * w + pts[:, 0]
+            bkey_sorted = bkey[order]
+            j = np.clip(np.searchsorted(bkey_sorted, pkey), 0, len(order) - 1)
+            hit = bkey_sorted[j] == pkey
+            bu[hit] = np.asarray(b.u, np.float64)[order][j[hit]]
+            bv[hit] = np.asarray(b.v, np.float64)[order][j[hit]]
+        with np.errstate(invalid="ignore"):
+            return np.hypot(x1 + bu - x, y1 + bv - y) <= self.fb_max_px   # nan (none came back): False
+
+    def _short(self, fld: FlowField, gray: np.ndarray, t_ns: int) -> FlowField:
+        """One-frame vectors where the long span has none. A thing close ahead moves beyond
+        the pyramid's reach over the long span (a person 0.9 m ahead at 1 m/s: 22-25 px over
+        3 frames, the core reaches 21 px) and its matches fail the round trip; over one frame
+        they hold (crossing, seed 0: median error 0.33 px). Kept only in grid cells of the
+        newest frame with no long-span vector: elsewhere the long baseline is the better depth."""
+        s = self._match(self._frames[-2], gray, t_ns)
+        if not s.size:
+            return s
+        g = self.short_gap_px
+        h, w = gray.shape
+        gw = w // g + 1
+
+        def cell(f: FlowField) -> np.ndarray:
+            row, col = np.clip(f.y1, 0, h - 1) // g, np.clip(f.x1, 0, w - 1) // g
+            return row.astype(np.int64) * gw + col.astype(np.int64)
+        taken = np.zeros((h // g + 1) * gw, bool)
+        taken[cell(fld)] = True
+        free = ~taken[cell(s)]
+        return FlowField(s.x0[free], s.y0[free], s.x1[free], s.y1[free], s.weight[free], s.t0_ns, s.t1_ns)
 
 
 def _grid_fast(gray: np.ndarray, mask: np.ndarray, want: int, threshold: int, grid: int) -> np.ndarray:
