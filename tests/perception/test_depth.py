@@ -175,7 +175,7 @@ def test_residual_rotation_is_found_from_the_flow():
     cam = camera()
     f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0105, dt_s=0.1, noise_px=0.05)
     _, _, R_wrong, T_wrong = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
-    stage = DepthStage(cam, dataclasses.replace(PC, rot_refine=True))       # off by default (params.py)
+    stage = DepthStage(cam, dataclasses.replace(PC, rot_refine=True))       # this test is about it, whatever the default
     r = stage.run(f, R_wrong, T_wrong, True)
     assert abs(math.degrees(stage.rotation_fix_rad[0]) - 0.6) < 0.1
     assert rel_err(r, Z) < 0.05
