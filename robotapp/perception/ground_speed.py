@@ -696,9 +696,16 @@ def _change_point(arr: np.ndarray, sigma_m: float, chi2: float) -> int | None:
     tk = t[ks][:, None]
     A = np.stack((np.ones((len(ks), n)), np.minimum(t[None] - tk, 0.0), np.maximum(t[None] - tk, 0.0)), axis=2)
     rss2 = _rss(A, p)
-    gain = (rss1 - rss2) / sigma_m ** 2
-    i = int(np.argmax(gain))
-    return int(ks[i]) if gain[i] > chi2 else None
+    i = int(np.argmin(rss2))
+    var = sigma_m ** 2
+    if n >= 8:
+        # and no less than what the two lines leave (an F test): the positions' error is not
+        # white (a sub-pixel bias that comes and goes with the motion's phase) and second
+        # differences see only its white part, so a steady speed's slow wobble passed for a
+        # bend. Not from fewer positions: just after a break their misfit is mostly where
+        # that break was placed, and a real second change must still be seen at once
+        var = max(var, float(rss2[i]) / (2 * (n - 3)))
+    return int(ks[i]) if (rss1 - rss2[i]) / var > chi2 else None
 
 
 def _rss(A: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -26,8 +26,10 @@ def frame(i: int, gray) -> Frame:
     return Frame(t_ns=int(round(i * 1e9 / FPS)), seq=i, gray=gray)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def sand_renderer():
+    # one per test: the sensor noise's generator runs on, so a module-wide renderer gave each
+    # test noise that depended on which tests ran before it
     tex = ground_texture("coarse_sand", 512, DOWN.mount_height_m / DOWN.fy_px, seed=11)
     return DownwardRenderer(tex, DOWN.width, DOWN.height, noise=SensorNoise(seed=12))
 
@@ -273,6 +275,26 @@ def test_a_change_of_speed_is_found_where_it_happened_and_a_steady_track_has_non
     arr = _track(lambda t: 0.0025 if t < 0.8 else 0.0068, sigma, n=30, seed=3)
     k = _change_point(arr, sigma, 30.0)
     assert k is not None and abs(arr[k, 0] - 0.8) <= 2 / FPS
+
+
+def test_a_steady_speed_with_a_slow_wobble_has_no_change_and_a_step_on_it_is_still_found():
+    """Tracked positions carry a sub-pixel bias that comes and goes with the motion's phase, a
+    wobble the second differences (the white noise estimate) barely see: it is no change of
+    speed (it was: a false break restarted the fit on a few positions, 6.6 % off)."""
+    from robotapp.perception.ground_speed import _change_point
+    sigma, period_s = 2e-5, 11 / FPS
+
+    def wobbly(v_of_t, n, seed):
+        arr = _track(v_of_t, sigma, n=n, seed=seed)
+        phase = np.random.default_rng(seed).uniform(0, 2 * np.pi)
+        arr[:, 1] += 3 * sigma * np.sin(2 * np.pi * arr[:, 0] / period_s + phase)
+        return arr
+    steady = [_change_point(wobbly(lambda t: 0.0025, 40, s), sigma, 30.0) for s in range(20)]
+    assert steady.count(None) >= 19, steady
+    for seed in range(5):
+        arr = wobbly(lambda t: 0.0025 if t < 0.8 else 0.0068, 30, seed)
+        k = _change_point(arr, sigma, 30.0)
+        assert k is not None and abs(arr[k, 0] - 0.8) <= 2 / FPS + 1e-9, (seed, k)     # within two frames
 
 
 def test_a_speed_step_restarts_the_fit_and_the_stated_latency_stays_after_it(sand_renderer):
