@@ -49,7 +49,9 @@ def run_one(scenario: str, seed: int, board: str, out_root: str) -> dict:
     row.update(collisions=[{"t_s": round(c["t_s"], 2), "who": c["who"], "what": c["what"],
                             "standing": c["who"] == "robot" and standing(c)} for c in o["collision_list"]],
                success=bool(o["success"]), success_s=o.get("success_s"), distance_m=round(o["distance_m"], 2),
-               min_person_clearance_m=report["moving"].get("min_person_clearance_m"))
+               min_person_clearance_m=report["moving"].get("min_person_clearance_m"),
+               depth_frames=report["perception"].get("depth_frames") or 0,
+               depth_bad_frame_share=report["perception"].get("depth_bad_frame_share"))
     return row
 
 
@@ -63,6 +65,8 @@ def summary(rows: list[dict]) -> dict:
     ok = [r for r in rows if "error" not in r]
     n = max(len(ok), 1)
     times = [r["success_s"] for r in ok if r["success"]]
+    frames = sum(r.get("depth_frames", 0) for r in ok)
+    bad = sum(r.get("depth_frames", 0) * (r.get("depth_bad_frame_share") or 0.0) for r in ok)
     return {"runs": len(rows), "errors": len(rows) - len(ok),
             "with_collision": sum(bool(r["collisions"]) for r in ok) / n,
             "robot_collision": sum(any(c["who"] == "robot" for c in r["collisions"]) for r in ok) / n,
@@ -73,7 +77,9 @@ def summary(rows: list[dict]) -> dict:
             "en_route_collision": sum(any(not r["success"] or c["t_s"] < r["success_s"] for c in r["collisions"])
                                       for r in ok) / n,
             "success": len(times) / n,
-            "success_s_median": statistics.median(times) if times else None}
+            "success_s_median": statistics.median(times) if times else None,
+            # frames whose depths are as a whole too near or too far, over every run's frames
+            "depth_bad_frame_share": bad / frames if frames else None}
 
 
 def _line(r: dict) -> str:
@@ -116,7 +122,8 @@ def main(argv: list[str]) -> int:
           f"{s['with_collision']:.0%} with a collision (robot {s['robot_collision']:.0%}, of them driving "
           f"{s['robot_moving_collision']:.0%}; user {s['user_collision']:.0%}; "
           f"before reaching success {s['en_route_collision']:.0%}), "
-          f"{s['success']:.0%} reached success (median {s['success_s_median'] or float('nan'):.1f} s)"
+          f"{s['success']:.0%} reached success (median {s['success_s_median'] or float('nan'):.1f} s); "
+          f"depth: {s['depth_bad_frame_share'] or 0.0:.1%} of frames bad"
           + (f", {s['errors']} failed to run" if s["errors"] else ""))
     if args.json:
         with open(args.json, "w") as f:

@@ -41,6 +41,9 @@ FAULT_CAUSES = {
     "tts-fail": ("speech_out-",),
 }
 DEPTH_RANGE_M = (0.5, 4.0)
+# a frame whose scored depths are, in the median, this far off (signed, relative) is a bad
+# frame: the whole frame too near or too far. Scored on frames with this many depths at least
+BAD_FRAME_ERROR, BAD_FRAME_MIN_POINTS = 0.15, 5
 # ground speed is scored where the true speed exceeds this: below seed 003's slowest (2.5 mm/s),
 # so its grid counts, while a robot at rest (a relative error of nothing) does not
 GROUND_SPEED_MIN_MPS = 0.002
@@ -179,6 +182,8 @@ class AppendCounter:
 @dataclass
 class _Scores:
     depth_rel: SampleMedian = field(default_factory=SampleMedian)
+    depth_frames: int = 0                 # frames with at least BAD_FRAME_MIN_POINTS scored depths...
+    depth_bad_frames: int = 0             # ... whose median signed error is beyond BAD_FRAME_ERROR
     flow_points: CountMedian = field(default_factory=CountMedian)
     flow_backend: Any = None
     moving: "MovingScore" = field(default_factory=lambda: MovingScore())
@@ -408,6 +413,10 @@ class SimRun:
             static = truth.object_id[yi, xi] < PERSON_ID0
             ok = static & (zt >= DEPTH_RANGE_M[0]) & (zt <= DEPTH_RANGE_M[1]) & np.isfinite(pts[:, 2])
             s.depth_rel.add(np.abs(pts[ok, 2] - zt[ok]) / zt[ok])
+            if ok.sum() >= BAD_FRAME_MIN_POINTS:
+                # a whole frame too near or too far: what a wrong egomotion or rotation does
+                s.depth_frames += 1
+                s.depth_bad_frames += abs(float(np.median((pts[ok, 2] - zt[ok]) / zt[ok]))) > BAD_FRAME_ERROR
         tracks = getattr(p, "tracks", None)
         if tracks is not None and truth is not None:
             s.moving.add_frame(tracks, self._people_truth(truth))
@@ -533,6 +542,8 @@ class SimRun:
                 "flow_points_median": s.flow_points.median(),
                 "depth_rel_error_median": s.depth_rel.median(),
                 "depth_samples": s.depth_rel.n if s.depth_rel.batches else None,
+                "depth_bad_frame_share": round(s.depth_bad_frames / s.depth_frames, 4) if s.depth_frames else None,
+                "depth_frames": s.depth_frames,
             },
             "moving": self._moving(),
             "ground_speed": {
@@ -615,6 +626,7 @@ def summary(report: dict) -> str:
              f"{l['tick_ms_median'] or 0:.2f} ms, p99 {l['tick_ms_p99'] or 0:.2f} ms (cpu p50 "
              f"{l.get('tick_ms_cpu_median') or 0:.2f} ms, p99 {l.get('tick_ms_cpu_p99') or 0:.2f} ms)",
              f"  perception: depth error median {report['perception']['depth_rel_error_median']}, "
+             f"bad frames {report['perception']['depth_bad_frame_share']}, "
              f"flow points median {report['perception']['flow_points_median']}",
              f"  user: {u['speed_mps_mean']} m/s, cane upper {u['cane_upper_s']} s, lower {u['cane_lower_s']} s, "
              f"released {u['grip_released_s']} s"]

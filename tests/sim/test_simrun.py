@@ -15,7 +15,8 @@ from tests.sim.conftest import WALL_AHEAD
 KEYS = {
     "outcome": {"collisions", "min_clearance_m", "success", "distance_m", "mean_speed_mps"},
     "loop": {"rate_hz", "ticks", "overruns", "tick_ms_median", "tick_ms_p99", "jitter_ms_p99"},
-    "perception": {"flow_backend", "flow_points_median", "depth_rel_error_median", "depth_samples"},
+    "perception": {"flow_backend", "flow_points_median", "depth_rel_error_median", "depth_samples",
+                   "depth_bad_frame_share", "depth_frames"},
     "moving": {"true_positives", "false_positives", "false_negatives", "precision", "recall", "frame_recall"},
     "ground_speed": {"mean_abs_rel_error", "samples"},
     "user": {"speed_mps_mean", "cane_upper_s", "cane_lower_s", "grip_released_s"},
@@ -66,7 +67,8 @@ def test_scorecard_counts_a_collision_course(tmp_path, scenario_file):
 
 
 def test_scorecard_depth_error_against_truth(tmp_path, scenario_file):
-    """A fake percept whose depths are the truth scaled by 1.1 scores a 10 % median error."""
+    """A fake percept whose depths are the truth scaled by 1.1 scores a 10 % median error; on
+    every third frame they are scaled by 0.8, a whole frame 20 % too near: a bad frame."""
     run = SimRun(SimOptions(scenario=scenario_file(WALL_AHEAD), duration_s=1.5, out_dir=str(tmp_path), progress=False,
                             speech="text"))
     world = run.world
@@ -74,11 +76,15 @@ def test_scorecard_depth_error_against_truth(tmp_path, scenario_file):
     class Percept:
         pass
 
+    seen = {}
+
     def perceive(robot):
         f = robot.last_snapshot.frame
         truth = world.truth("camera", f.seq)
         ys, xs = np.mgrid[0:240:12, 0:320:12]
-        z = truth.depth_m[ys, xs] * 1.1
+        bad = f.seq % 3 == 0
+        z = truth.depth_m[ys, xs] * (0.8 if bad else 1.1)
+        seen[f.seq] = bad
         p = Percept()
         p.frame_seq, p.depth_points, p.x = f.seq, np.stack([xs.ravel(), ys.ravel(), z.ravel()], 1), xs.ravel()
         p.flow_backend = "fake"
@@ -88,6 +94,8 @@ def test_scorecard_depth_error_against_truth(tmp_path, scenario_file):
     perc = report["perception"]
     assert perc["depth_rel_error_median"] == pytest.approx(0.1, abs=1e-3)
     assert perc["depth_samples"] > 100 and perc["flow_backend"] == "fake" and perc["flow_points_median"] == 540
+    assert perc["depth_frames"] >= len(seen) - 1 > 30
+    assert perc["depth_bad_frame_share"] == pytest.approx(sum(seen.values()) / len(seen), abs=0.02)
 
 
 def test_injected_faults_are_detected_and_stop_the_robot(tmp_path):
