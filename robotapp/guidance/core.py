@@ -440,24 +440,30 @@ class Guidance:
         return balance(filt, float(left_du.mean()) if left_du.size else -1.0,
                        float(right_du.mean()) if right_du.size else 1.0, gc.wall_ttt_s)
 
-    def _limit(self, v: float, omega: float) -> tuple[float, float, bool]:
+    def _limit(self, v: float, omega: float, pts: np.ndarray) -> tuple[float, float, bool]:
         """The body sweep's limit, with its harder turn away taken only toward floor seen free
         (far enough to stop in, along the heading the turn reaches within the sweep's horizon):
         a bare wall there has no points the sweep could know. Else: stop, and turn on the spot
         as wanted if that is clear."""
-        v_new, omega_new, limited = self.sweep.limit(self._obstacles, v, omega)
+        v_new, omega_new, limited = self.sweep.limit(pts, v, omega)
         if limited and abs(omega_new) > abs(omega) + 1e-9:
             end_rel = max(-math.pi / 2, min(math.pi / 2, omega_new * self.sweep.horizon(omega_new)))
             seen = self.free.seen(self._free_points, end_rel)
             if seen is None or seen < self.free.safe_clearance_m():
-                return (0.0, omega, True) if not self.sweep.hits(self._obstacles, 0.0, omega) else (0.0, 0.0, True)
+                return (0.0, omega, True) if not self.sweep.hits(pts, 0.0, omega) else (0.0, 0.0, True)
         return v_new, omega_new, limited
 
     def _out(self, v: float, omega: float, dt: float, reason: str) -> Decision:
-        # the turn must not swing the body into what the camera saw and no longer sees
+        # the turn must not swing the body into what the camera saw and no longer sees. With
+        # creep_every_cell, creeping (no way comfortably clear: close to things) it counts the
+        # cells seen once too, as the creep's choice of way then does: a painted wall's few
+        # vectors rarely confirm a cell (doorway, seed 0 with rot_refine off: a creeping turn
+        # brought the body's corner to within a few mm of such a wall, and touched it)
         wanted = v != 0.0 or omega != 0.0
-        v, omega, limited = self._limit(v, omega)
-        pts, spin = self._obstacles, self.gc.turn_rate_rps
+        creeping = self.gc.creep_every_cell and reason == "creeping" and self._percept is not None
+        pts = self._percept.all_cells() if creeping else self._obstacles
+        spin = self.gc.turn_rate_rps
+        v, omega, limited = self._limit(v, omega, pts)
         vetoed = limited and wanted and v == 0.0 and omega == 0.0
         if not vetoed:
             self._vetoed_since = None
@@ -497,14 +503,14 @@ class Guidance:
             self._vibrate("stop", self._now_ns)
         v_was = self.limiter.v_mps
         v, omega = self.limiter.step(v, omega, dt)
-        if not pulled and self.sweep.hits(self._obstacles, v, omega):      # the ramp still turns: stop the turn now
-            v_new, omega, _ = self._limit(v, omega)
+        if not pulled and self.sweep.hits(pts, v, omega):      # the ramp still turns: stop the turn now
+            v_new, omega, _ = self._limit(v, omega, pts)
             if v_new < v:
                 # the walk must stop too: at the braking limit, unless the braking distance
                 # itself sweeps the body into something (then a collision is otherwise certain)
                 v_brake = min(v, max(v_new, v_was - self.gc.max_decel_mps2 * dt))
                 stop_s = v_brake / (2 * self.gc.max_decel_mps2)
-                if v_brake > v_new and not self.sweep.hits(self._obstacles, v_brake, omega, stop_s):
+                if v_brake > v_new and not self.sweep.hits(pts, v_brake, omega, stop_s):
                     v_new = v_brake
             v = v_new
             self.limiter.reset(v, omega)

@@ -259,6 +259,14 @@ class FreeRoving:
             # is how it learns (flow needs motion to see), but only toward texture it sees
             # (a bare wall is no texture) or floor it saw free.
             self._current = None
+            # creep_every_cell: the cells seen once count too, as the body's sweep then counts
+            # them: else the creep aims at a way the sweep vetoes (doorway seed 0 with
+            # rot_refine off: toward a painted wall, for 20 s)
+            cells = getattr(percept, "all_cells", None)
+            if gc.creep_every_cell and cells is not None:
+                every = cells()
+                clear = clearances_m(every, angles, self.half_width_m, self.front_m, gc.lookahead_m)
+                tight = clearances_m(every, angles, self.tight_half_width_m, self.front_m, gc.lookahead_m)
             looked = self.looked(percept, angles) | (seen_arr > gc.free_beyond_m + 1e-9)
             # the wide margin where it leaves room to creep: the small one is for a doorway
             roomy = np.where(looked, clear, 0.0)

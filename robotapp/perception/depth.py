@@ -270,7 +270,7 @@ class DepthStage:
             lam_min = 0.5 - np.sqrt(np.maximum(0.25 - (T[:, 0] * T[:, 2] - T[:, 1] ** 2), 0.0))
             w_foe = w_foe * np.clip(2 * lam_min, 0.0, 1.0)
         self.rotation_fix_rad = np.zeros(2)
-        if pred is not None and pc.rot_refine and n and foe_offset_px is None:
+        if pred is not None and pc.rot_refine and n >= pc.rot_min_vectors and foe_offset_px is None:
             axes = (-cam.down_c, np.array([1.0, 0.0, 0.0]))   # the robot's yaw axis, the camera's pitch axis
             delta = refine_rotation(x0 * f, y0 * f, x1, y1, f, w_foe, pred, axes, pc)
             if np.any(delta != 0):

@@ -65,6 +65,9 @@ class LoomingParams:
     lk_levels: int = setting(2, ge=0, le=6, doc="Lucas-Kanade pyramid levels (the rotation is in the initial guess)")
     crop_margin_px: int = setting(32, ge=0, doc="the flow works on the region and this margin (the motion's reach)")
     fb_max_px: float = setting(0.5, gt=0, doc="forward-backward check: largest round-trip error")
+    rot_min_vectors: int = setting(20, ge=1, doc="its depth stage fits the residual rotation from this many vectors on, "
+                                   "whatever the frame stage's rot_min_vectors (over this baseline the gyro's error is four "
+                                   "times a 3-frame span's; 20 is what the fit itself needs: foe_min_vectors)")
     band_px: float = setting(6.0, gt=0, doc="the floor below a point: within this many columns of it")
     min_floor_flow_px: float = setting(1.0, ge=0, doc="a floor point counts only where the floor's flow is this large (measurable)")
     ratio: float = setting(1.6, gt=1, doc="looming: the thing's time to contact at most the floor's below it over this")
@@ -179,7 +182,7 @@ class LoomingFlow:
     def __init__(self, cam: CameraModel, pc, params: LoomingParams):
         self.cam = cam
         self.p = params
-        self.depth = DepthStage(cam, pc)
+        self.depth = DepthStage(cam, dataclasses.replace(pc, rot_min_vectors=params.rot_min_vectors))
         self._roi = None
 
     def run(self, base: np.ndarray, gray: np.ndarray, t0_ns: int, t1_ns: int,

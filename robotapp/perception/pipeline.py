@@ -53,6 +53,8 @@ class Percept:
     view_bearing_rad: np.ndarray | None = None  # bearing of every flow vector (left positive): where the view has texture
     settled_points: np.ndarray | None = None    # (S,2) robot frame: the memory's settled cells, once asked for
     settled_fn: object = None                   # ... made by this on demand (rarely needed: not on every frame)
+    cell_points: np.ndarray | None = None       # (C,2) robot frame: every remembered cell, confirmed or not, once asked for
+    cells_fn: object = None                     # ... made by this on demand (only while creeping)
 
     @property
     def n_vectors(self) -> int:
@@ -64,6 +66,13 @@ class Percept:
         if self.settled_points is None:
             self.settled_points = self.settled_fn() if self.settled_fn is not None else self.memory_points
         return self.settled_points
+
+    def all_cells(self) -> np.ndarray:
+        """Every remembered obstacle cell, the ones seen in one frame only too (a bare wall's
+        few vectors rarely land in one cell twice). Unmeasured: memory_points."""
+        if self.cell_points is None:
+            self.cell_points = self.cells_fn() if self.cells_fn is not None else self.memory_points
+        return self.cell_points
 
     def histogram(self) -> SafetyHistogram:
         if self._hist is None:
@@ -135,6 +144,7 @@ class Perception:
                              self._in_view)
             p.free_points = self.free.points_robot(pose)
             p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
+            p.cells_fn = lambda: self.memory.points_robot(pose, confirmed=False)
             self.last = p
             return p
         fld.tensor = structure_tensor(gray, fld.x1, fld.y1, pc.tensor_half_px)
@@ -190,6 +200,7 @@ class Perception:
         p.view_bearing_rad = np.arctan2(cam.cx - ux1, cam.fx)     # from the camera; its pitch barely changes it
         p.free_points = self.free.points_robot(pose)
         p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
+        p.cells_fn = lambda: self.memory.points_robot(pose, confirmed=False)
         self.last = p
         return p
 

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -462,3 +463,51 @@ def test_creeping_keeps_the_wide_margin_where_a_way_has_room_for_it():
     p.free_points = floor_just_ahead
     c = fr.choose(p, 0.0, 0.0, 0.0)
     assert not c.safe and c.tight and abs(c.heading_rel_rad) < math.radians(3)
+
+
+def _bin_and_a_wall_seen_once(fr):
+    """A bin confirmed 1 m ahead, and a wall ahead-right whose cells were each seen once only
+    (a painted wall's few vectors rarely land in one cell twice): the percept, and every cell."""
+    bin_ahead = [(1.0, y) for y in np.linspace(-0.25, 0.25, 15)]
+    wall_once = [(0.9 + 0.1 * i, -0.5 - 0.1 * i) for i in range(20)]
+    p = percept(bin_ahead)
+    p.free_points = np.array([(fr.front_m + 0.05, y) for y in np.linspace(-1.0, 1.0, 21)])   # no way is safe
+    every = np.array(bin_ahead + wall_once)
+    p.cells_fn = lambda: every
+    return p, every
+
+
+def test_creeping_aims_where_the_cells_seen_once_leave_room_too():
+    """doorway seed 0 (rot_refine off), 17 s: between the bin and the painted east wall, the creep
+    aimed at the gap by the confirmed cells, into the wall seen once; the body's sweep (which
+    counted those cells while creeping) vetoed every turn toward it, and the robot stood there
+    for 20 s. With creep_every_cell the creep picks its way with the cells the sweep uses."""
+    from robotapp.guidance.free import clearance_m
+    every_cell = dataclasses.replace(GC, creep_every_cell=True)
+    fr = Guidance(every_cell, DRIVE, (320, 240), Ear()).free
+    p, every = _bin_and_a_wall_seen_once(fr)
+    goal = math.radians(-15)                                  # the way on lies to the right
+    c = fr.choose(p, goal, 0.0, 0.0)
+    assert not c.safe and c.heading_rel_rad > math.radians(10), c         # round the bin's left
+    half = fr.tight_half_width_m if c.tight else fr.half_width_m
+    assert clearance_m(every, c.heading_rel_rad, half, fr.front_m, GC.lookahead_m) >= GC.stop_distance_m + GC.creep_room_m
+    # the default: the confirmed cells only, and the creep aims right, into the wall
+    assert Guidance(GC, DRIVE, (320, 240), Ear()).free.choose(p, goal, 0.0, 0.0).heading_rel_rad < -math.radians(10)
+
+
+def test_a_creeping_turn_is_held_by_cells_seen_once_and_a_free_one_is_not():
+    """Creeping means no way is comfortably clear: close to things. There, with
+    creep_every_cell, the body's sweep counts every remembered cell; walking a way that is
+    safe, only the confirmed ones (a single frame's stray depth must not hold every turn)."""
+    dt = 1 / 30
+    front = DRIVE.footprint_length_m / 2
+    once = [(front + GC.sweep_margin_m + 0.02, y) for y in np.linspace(0.05, 0.12, 6)]   # where a right turn swings the front-left corner
+    every_cell = dataclasses.replace(GC, creep_every_cell=True)
+    for gc, reason, held in ((every_cell, "creeping", True), (every_cell, "free", False), (GC, "creeping", False)):
+        g = Guidance(gc, DRIVE, (320, 240), Ear())
+        p = percept([])
+        p.cells_fn = lambda: np.array(once)
+        g._percept, g._obstacles = p, p.memory_points
+        g.limiter.reset(0.0, -0.6)
+        d = g._out(0.0, -0.6, dt, reason)
+        assert (d.omega_rps == 0.0) == held and ("turn held" in d.reason) == held, (gc.creep_every_cell, reason, d)

@@ -9,6 +9,7 @@ from robotapp.perception.depth import DepthStage, estimate_foe
 from robotapp.perception.params import PerceptionConfig
 from robotapp.perception.pipeline import Perception
 from robotapp.perception.synthetic import wall_sequence
+from robotapp.perception.trackers import FlowField
 
 from tests.perception.synth import camera, floor_points, flow_of, wall_points
 
@@ -181,6 +182,27 @@ def test_residual_rotation_is_found_from_the_flow():
     assert rel_err(r, Z) < 0.05
     off = DepthStage(cam, dataclasses.replace(PC, rot_refine=False)).run(f, R_wrong, T_wrong, True)
     assert off.valid.sum() < 0.7 * r.valid.sum() or rel_err(off, Z) > 2 * rel_err(r, Z)
+
+
+def test_a_field_of_fewer_than_rot_min_vectors_fits_no_rotation():
+    """On a weak field the refinement fits matching errors as a rotation (doorway seed 1, 9.5 s:
+    33 vectors, a pitch of -0.23 degree, every depth 26 % too near); in the sim every frame
+    it spoilt had fewer than 100 vectors (README). Below rot_min_vectors (opt-in) it is not fitted."""
+    cam = camera()
+    f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0105, dt_s=0.1, noise_px=0.05)
+    _, _, R_wrong, T_wrong = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
+    pc = dataclasses.replace(PC, rot_refine=True, rot_min_vectors=100)
+    assert f.size > 2 * pc.rot_min_vectors
+    keep = np.random.default_rng(4).permutation(f.size)
+    for n, fitted in ((pc.rot_min_vectors - 1, False), (pc.rot_min_vectors, True)):
+        idx = np.sort(keep[:n])
+        sub = FlowField(f.x0[idx], f.y0[idx], f.x1[idx], f.y1[idx], f.weight[idx], f.t0_ns, f.t1_ns)
+        stage = DepthStage(cam, pc)
+        stage.run(sub, R_wrong, T_wrong, True)
+        if fitted:
+            assert abs(math.degrees(stage.rotation_fix_rad[0]) - 0.6) < 0.1, n
+        else:
+            assert not np.any(stage.rotation_fix_rad), n
 
 
 def test_obstacle_memory_needs_two_frames_and_forgets():
