@@ -123,7 +123,7 @@ def main(argv: list[str]) -> int:
           f"{s['robot_moving_collision']:.0%}; user {s['user_collision']:.0%}; "
           f"before reaching success {s['en_route_collision']:.0%}), "
           f"{s['success']:.0%} reached success (median {s['success_s_median'] or float('nan'):.1f} s); "
-          f"depth: {s['depth_bad_frame_share'] or 0.0:.1%} of frames bad"
+          f"depth: {'-' if s['depth_bad_frame_share'] is None else format(s['depth_bad_frame_share'], '.1%')} of frames bad"
           + (f", {s['errors']} failed to run" if s["errors"] else ""))
     if args.json:
         with open(args.json, "w") as f:

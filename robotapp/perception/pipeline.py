@@ -54,7 +54,7 @@ class Percept:
     settled_points: np.ndarray | None = None    # (S,2) robot frame: the memory's settled cells, once asked for
     settled_fn: object = None                   # ... made by this on demand (rarely needed: not on every frame)
     cell_points: np.ndarray | None = None       # (C,2) robot frame: every remembered cell, confirmed or not, once asked for
-    cells_fn: object = None                     # ... made by this on demand (only while creeping)
+    cells_fn: object = None                     # ... made by this on demand (creeping, with creep_every_cell)
 
     @property
     def n_vectors(self) -> int:
