@@ -55,6 +55,7 @@ class Guidance:
         self._aside_line: tuple[float, float, float] | None = None   # (x, y, heading): the way before a step aside
         self._last_ns: int | None = None
         self._blocked_since: int | None = None
+        self._block_say_ns: int | None = None           # when this block is to be said, if it holds
         self._blocked_turned = False
         self._vetoed_since: int | None = None          # what guidance wanted, the sweep has vetoed since then
         self._veto_look = False                        # looking because of that veto, until the look is done
@@ -116,6 +117,7 @@ class Guidance:
         self._last_ns = None
         self._pending = None
         self._blocked_since = None
+        self._block_say_ns = None
         self._new_spell()
         self._vetoed_since = None
         self._veto_look = False
@@ -245,6 +247,7 @@ class Guidance:
         if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe) and self._aside_line is None:
             self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
+        self._block_say_ns = None
         self._blocked_turned = False
         self._new_spell()
         if (choice is None or choice.safe) and (self._look_until_ns is None or now_ns >= self._look_until_ns):
@@ -330,6 +333,12 @@ class Guidance:
             self._spell_ns = now_ns
         if self._blocked_since is None:
             self._blocked_since = now_ns
+            self._block_say_ns = now_ns + int(gc.block_say_s * 1e9)
+        if self._block_say_ns is not None and now_ns >= self._block_say_ns:
+            # it brakes at once, but says so once the block has held: a block of a tick, gone
+            # before the walk slowed much, is no stop (two-obstacles with rot_min_vectors: the
+            # user heard "stopping" while the robot walked on at 0.7 m/s)
+            self._block_say_ns = None
             self._say("no safe way. stopping", PRIORITY_SAFETY, now_ns, "no-way")
             self._vibrate("stop", now_ns)
         if self.hemmed_in:

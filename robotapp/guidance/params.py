@@ -42,6 +42,8 @@ class GuideConfig:
     creep_room_m: float = setting(0.05, ge=0, doc="room beyond the stop distance the robot still creeps into at min speed")
     unblock_room_m: float = setting(0.5, ge=0, doc="once blocked, it creeps again where this much more room than that is "
                                     "free of obstacles (a look on the spot learns no depth: flow needs the robot to move)")
+    block_say_s: float = setting(0.1, ge=0, doc="no safe way: the robot brakes at once, and says so and buzzes once the "
+                                 "block has held this long (a block of a tick or two is no stop)")
     creep_every_cell: bool = setting(False, doc="creeping (no way comfortably clear), choose the way and sweep the body "
                                      "with every remembered cell, the ones seen once too (opt-in: see the README)")
     comfort_decel_mps2: float = setting(0.8, gt=0, doc="braking the speed limit from the floor seen free assumes")

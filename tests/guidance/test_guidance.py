@@ -511,3 +511,29 @@ def test_a_creeping_turn_is_held_by_cells_seen_once_and_a_free_one_is_not():
         g.limiter.reset(0.0, -0.6)
         d = g._out(0.0, -0.6, dt, reason)
         assert (d.omega_rps == 0.0) == held and ("turn held" in d.reason) == held, (gc.creep_every_cell, reason, d)
+
+
+def test_a_block_of_a_tick_brakes_unsaid_and_one_that_holds_is_said_once():
+    """two-obstacles (rot_min_vectors 100), 8.0 s: one tick found no safe way, 2 m from the end
+    wall, and the user heard "no safe way. stopping" while the robot walked on at 0.7 m/s.
+    It brakes at once; it says so, and buzzes, once the block has held block_say_s."""
+    ear = Ear()
+    g = Guidance(GC, DRIVE, (320, 240), ear)
+    open_, wall_ahead = percept([]), percept([(0.55, y) for y in np.linspace(-2, 2, 200)])
+    tick = 0
+
+    def steps(p, n):
+        nonlocal tick
+        out = []
+        for _ in range(n):
+            out.append(g.step(tick * 33 * MS, p, (0.0, 0.0, 0.0), GRIP, 0.6))
+            tick += 1
+        return out
+    walking = steps(open_, 20)[-1]
+    braked = steps(wall_ahead, 1)[0]
+    assert braked.v_mps < walking.v_mps and "no safe way" in braked.reason
+    steps(open_, 10)
+    assert not any("no safe way" in t for t in ear.said) and "stop" not in ear.buzz
+    held = steps(wall_ahead, 10)                                # 0.33 s: longer than block_say_s
+    assert ear.said.count("no safe way. stopping") == 1 and ear.buzz.count("stop") == 1
+    assert held[-1].v_mps < braked.v_mps
