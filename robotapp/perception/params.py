@@ -49,8 +49,8 @@ class PerceptionConfig:
     rot_refine: bool = setting(True, doc="estimate the residual yaw and pitch of each flow interval from the flow "
                                "(for a body that pitches, which the yaw gyro does not see; on a weak field it "
                                "fits matching errors instead: rot_min_vectors, and see the README)")
-    rot_min_vectors: int = setting(1, ge=1, doc="fewer flow vectors in the interval: no residual rotation is fitted "
-                                   "(a weak field's matching errors fit as one; 100 is opt-in: see the README)")
+    rot_min_vectors: int = setting(100, ge=1, doc="fewer flow vectors in the interval: no residual rotation is fitted "
+                                   "(a weak field's matching errors fit as one: see the README)")
     rot_prior_rad: float = setting(0.01, gt=0, doc="prior spread of the residual rotation")
     rot_max_rad: float = setting(0.03, gt=0, doc="largest residual rotation accepted")
     # depth and TTC (seed 000 section 3, seed 001 eq. 6-8 and section 8)

@@ -187,7 +187,7 @@ def test_residual_rotation_is_found_from_the_flow():
 def test_a_field_of_fewer_than_rot_min_vectors_fits_no_rotation():
     """On a weak field the refinement fits matching errors as a rotation (doorway seed 1, 9.5 s:
     33 vectors, a pitch of -0.23 degree, every depth 26 % too near); in the sim every frame
-    it spoilt had fewer than 100 vectors (README). Below rot_min_vectors (opt-in) it is not fitted."""
+    it spoilt had fewer than 100 vectors (README). Below rot_min_vectors it is not fitted."""
     cam = camera()
     f, Z, R, T = flow_of(cam, scene(), 0.1, 0.0, 0.0105, dt_s=0.1, noise_px=0.05)
     _, _, R_wrong, T_wrong = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
