@@ -412,11 +412,12 @@ class SimRun:
             zt = truth.depth_m[yi, xi].astype(np.float64)
             static = truth.object_id[yi, xi] < PERSON_ID0
             ok = static & (zt >= DEPTH_RANGE_M[0]) & (zt <= DEPTH_RANGE_M[1]) & np.isfinite(pts[:, 2])
-            s.depth_rel.add(np.abs(pts[ok, 2] - zt[ok]) / zt[ok])
-            if ok.sum() >= BAD_FRAME_MIN_POINTS:
+            rel = (pts[ok, 2] - zt[ok]) / zt[ok]
+            s.depth_rel.add(np.abs(rel))
+            if rel.size >= BAD_FRAME_MIN_POINTS:
                 # a whole frame too near or too far: what a wrong egomotion or rotation does
                 s.depth_frames += 1
-                s.depth_bad_frames += abs(float(np.median((pts[ok, 2] - zt[ok]) / zt[ok]))) > BAD_FRAME_ERROR
+                s.depth_bad_frames += abs(float(np.median(rel))) > BAD_FRAME_ERROR
         tracks = getattr(p, "tracks", None)
         if tracks is not None and truth is not None:
             s.moving.add_frame(tracks, self._people_truth(truth))
