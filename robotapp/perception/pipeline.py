@@ -142,9 +142,7 @@ class Perception:
             p.view_bearing_rad = np.zeros(0)
             self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, False, float(cam.mount_m[0]), "all",
                              self._in_view)
-            p.free_points = self.free.points_robot(pose)
-            p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
-            p.cells_fn = lambda: self.memory.points_robot(pose, confirmed=False)
+            self._remembered(p, pose)
             self.last = p
             return p
         fld.tensor = structure_tensor(gray, fld.x1, fld.y1, pc.tensor_half_px)
@@ -198,11 +196,16 @@ class Perception:
         p.view_vectors = int(np.count_nonzero(np.abs(fld.x1 - cam.width / 2) < cam.width / 4))
         ux1, _ = cam.undistort_px(fld.x1, fld.y1)
         p.view_bearing_rad = np.arctan2(cam.cx - ux1, cam.fx)     # from the camera; its pitch barely changes it
+        self._remembered(p, pose)
+        self.last = p
+        return p
+
+    def _remembered(self, p: Percept, pose: tuple[float, float, float]) -> None:
+        """The floor seen free now, and the obstacle memory's settled cells and all its cells
+        on demand, in the robot frame at `pose`."""
         p.free_points = self.free.points_robot(pose)
         p.settled_fn = lambda: self.memory.points_robot(pose, settled=True)
         p.cells_fn = lambda: self.memory.points_robot(pose, confirmed=False)
-        self.last = p
-        return p
 
     def _max_span(self, t_ns: int) -> int:
         """Frames a two-frame vector may span so that the rotation it carries stays within the

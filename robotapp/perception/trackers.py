@@ -37,6 +37,11 @@ class FlowField:
     def size(self) -> int:
         return int(self.x0.size)
 
+    def subset(self, keep: np.ndarray) -> "FlowField":
+        """The vectors `keep` selects (a mask or indices), with this field's times."""
+        cols = (getattr(self, k)[keep] for k in ("x0", "y0", "x1", "y1", "weight"))
+        return FlowField(*cols, self.t0_ns, self.t1_ns, None if self.tensor is None else self.tensor[keep])
+
     def joined(self, other: "FlowField") -> "FlowField":
         """This field's vectors and then another's, with this one's times (the points say
         where they are; each field's own times are for its depth)."""
@@ -150,7 +155,7 @@ class SeedTracker:
         taken = np.zeros((h // g + 1) * gw, bool)
         taken[cell(fld)] = True
         free = ~taken[cell(s)]
-        return FlowField(s.x0[free], s.y0[free], s.x1[free], s.y1[free], s.weight[free], s.t0_ns, s.t1_ns)
+        return s.subset(free)
 
 
 def _grid_fast(gray: np.ndarray, mask: np.ndarray, want: int, threshold: int, grid: int) -> np.ndarray:

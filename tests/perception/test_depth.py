@@ -9,7 +9,6 @@ from robotapp.perception.depth import DepthStage, estimate_foe
 from robotapp.perception.params import PerceptionConfig
 from robotapp.perception.pipeline import Perception
 from robotapp.perception.synthetic import wall_sequence
-from robotapp.perception.trackers import FlowField
 
 from tests.perception.synth import camera, floor_points, flow_of, wall_points
 
@@ -196,7 +195,7 @@ def test_a_field_of_fewer_than_rot_min_vectors_fits_no_rotation():
     keep = np.random.default_rng(4).permutation(f.size)
     for n, fitted in ((pc.rot_min_vectors - 1, False), (pc.rot_min_vectors, True)):
         idx = np.sort(keep[:n])
-        sub = FlowField(f.x0[idx], f.y0[idx], f.x1[idx], f.y1[idx], f.weight[idx], f.t0_ns, f.t1_ns)
+        sub = f.subset(idx)
         stage = DepthStage(cam, pc)
         stage.run(sub, R_wrong, T_wrong, True)
         if fitted:

@@ -99,14 +99,13 @@ def test_its_depth_stage_fits_the_rotation_on_fewer_vectors_than_the_frame_stage
     its region ahead holds fewer than 100 features one run in three (doorway): with the frame
     stage's rot_min_vectors at 100, its depth stage fits the residual rotation from
     LoomingParams.rot_min_vectors on."""
-    from robotapp.perception.trackers import FlowField
     from tests.perception.synth import camera, flow_of
     from tests.perception.test_depth import scene
     cam = camera()
     f, _, _, _ = flow_of(cam, scene(), 0.1, 0.0, 0.0105, dt_s=0.1, noise_px=0.05)
     _, _, R_wrong, T_wrong = flow_of(cam, scene(), 0.1, 0.0, 0.0, dt_s=0.1)
     idx = np.sort(np.random.default_rng(4).permutation(f.size)[:60])
-    sub = FlowField(f.x0[idx], f.y0[idx], f.x1[idx], f.y1[idx], f.weight[idx], f.t0_ns, f.t1_ns)
+    sub = f.subset(idx)
     pc = dataclasses.replace(PC, rot_min_vectors=100)
     assert LoomingParams().rot_min_vectors <= sub.size < pc.rot_min_vectors
     stage = LoomingFlow(cam, pc, LoomingParams()).depth
