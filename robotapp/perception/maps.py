@@ -32,15 +32,18 @@ class ObstacleMemory:
     """Obstacle evidence in the odometry frame, in cells of `cell_m` (bounded: at most
     `capacity` cells, the oldest replaced first). Each cell keeps where its points lie, how
     many frames saw it and when last. Cells out of view are kept for `memory_s` (the robot
-    passes beside what it saw); in view only for `memory_in_view_s` while fresh depth arrives
-    (what moved away is forgotten). Temporal filtering: a cell counts as an obstacle once
+    passes beside what it saw; with `travel_mps`, while fresh depth comes, that is counted in
+    the way travelled, `travel_mps` metres a second, never faster than the clock); in view
+    only for `memory_in_view_s` while fresh depth arrives (what moved away is forgotten). Temporal filtering: a cell counts as an obstacle once
     `min_frames` frames saw it; a mismatched vector rarely lands in the same place twice, a
     real surface does frame after frame; one seen `settled_frames` times (or touched) is
     taken for something that stays there (a person walking past fills a cell for a few frames)."""
 
     def __init__(self, capacity: int, memory_s: float, in_view_s: float, cell_m: float = 0.15,
-                 min_frames: int = 2, settled_frames: int | None = None):
+                 min_frames: int = 2, settled_frames: int | None = None, travel_mps: float = 0.0):
         self.capacity = capacity
+        self.travel_mps = travel_mps
+        self._last_xy: tuple[float, float] | None = None
         self.memory_ns = int(memory_s * 1e9)
         self.in_view_ns = int(in_view_s * 1e9)
         self.cell_m = cell_m
@@ -129,6 +132,7 @@ class ObstacleMemory:
         ahead is below the image and cannot be renewed there, so it must not age as if seen."""
         idx = self._live
         last, self._last_expire_ns = self._last_expire_ns, now_ns
+        last_xy, self._last_xy = self._last_xy, (pose[0], pose[1])
         self._robot = None
         if idx.size == 0:
             return
@@ -138,9 +142,15 @@ class ObstacleMemory:
                   (np.hypot(r[:, 0], r[:, 1]) < view_range_m)
         if view_fn is not None:
             in_view &= view_fn(r)
-        if hold != "none" and last is not None and now_ns > last:
-            keep = idx if hold == "all" else idx[~in_view]
-            self.t_ns[keep] += now_ns - last
+        if last is not None and now_ns > last:
+            if hold != "none":
+                keep = idx if hold == "all" else idx[~in_view]
+                self.t_ns[keep] += now_ns - last
+            elif self.travel_mps > 0 and last_xy is not None:
+                # out of view, it ages by the way travelled, not by the clock (odometry drifts
+                # with distance; a thing passed at creep speed is still beside the body)
+                aged_ns = min(now_ns - last, int(math.dist(last_xy, self._last_xy) / self.travel_mps * 1e9))
+                self.t_ns[idx[~in_view]] += now_ns - last - aged_ns
         age = now_ns - self.t_ns[idx]
         dead = age > self.memory_ns
         if fresh:

@@ -74,10 +74,15 @@ class PerceptionConfig:
     floor_height_m: float = setting(0.08, ge=0, doc="points lower than this are floor")
     max_obstacle_height_m: float = setting(2.0, gt=0, doc="points higher than this cannot be hit")
     # obstacle memory, histogram, obstacle map
-    memory_s: float = setting(4.0, gt=0, doc="an obstacle out of view is remembered this long")
+    memory_s: float = setting(4.0, gt=0, doc="an obstacle out of view is remembered this long (driving: by the way "
+                              "travelled, memory_travel_mps)")
     free_memory_s: float = setting(10.0, gt=0, doc="floor seen free out of view is remembered this long (floors stay; "
                                    "in view it is renewed or forgotten like obstacles)")
     memory_in_view_s: float = setting(0.8, gt=0, doc="... and in view, where fresh data replaces it")
+    memory_travel_mps: float = setting(0.5, ge=0, doc="while the robot drives, an obstacle out of view ages as it "
+                                       "travels: one second of memory_s per this many metres (never faster than the "
+                                       "clock), so what it passed slowly is remembered while it is still beside the "
+                                       "body; 0: by the clock")
     memory_points: int = setting(4000, ge=100, le=100_000, doc="cells of the obstacle memory")
     confirm_cell_m: float = setting(0.15, gt=0, doc="obstacle memory cell; temporal filter: a cell counts when ...")
     confirm_frames: int = setting(2, ge=1, le=10, doc="... this many frames saw a point in its cell")

@@ -98,7 +98,7 @@ class Perception:
         self.flow_method = self.tracker.name
         self.depth = DepthStage(self.cam, pc)
         self.memory = ObstacleMemory(pc.memory_points, pc.memory_s, pc.memory_in_view_s, pc.confirm_cell_m,
-                                     pc.confirm_frames, pc.settled_frames)
+                                     pc.confirm_frames, pc.settled_frames, pc.memory_travel_mps)
         # where the floor was seen: free space up to there (a bare wall shows no vectors, but
         # it hides the floor behind it)
         self.free = ObstacleMemory(pc.memory_points, pc.free_memory_s, pc.memory_in_view_s, pc.confirm_cell_m, 1)

@@ -218,6 +218,24 @@ def test_obstacle_memory_needs_two_frames_and_forgets():
     assert len(mem.points_robot(pose, confirmed=False)) == 0
 
 
+def test_with_memory_travel_what_is_out_of_view_ages_by_the_way_travelled_not_by_the_clock():
+    # creeping at 0.2 m/s past a post beside the body: by the clock (1 s) it is forgotten while
+    # still beside the robot; by travel (1 s per 1 m) only once the robot is a metre on
+    from robotapp.perception.maps import ObstacleMemory
+    post = np.array([[0.0, 0.45], [0.02, 0.46]])
+    for travel_mps, forgotten_after_m in ((0.0, 0.2), (1.0, 1.0)):
+        mem = ObstacleMemory(100, memory_s=1.0, in_view_s=0.5, cell_m=0.15, min_frames=2, travel_mps=travel_mps)
+        mem.add(post, 0)
+        mem.add(post, 33_000_000)
+        gone_at = None
+        for k in range(2, 300):                                      # 10 s at 0.2 m/s
+            t, x = k * 33_000_000, 0.2 * k * 0.033
+            mem.expire(t, (x, 0.0, 0.0), 0.5, 8.0, True, 0.1)
+            if gone_at is None and len(mem.points_robot((x, 0.0, 0.0))) == 0:
+                gone_at = x
+        assert gone_at is not None and abs(gone_at - forgotten_after_m) < 0.02, (travel_mps, gone_at)
+
+
 def test_a_wall_seen_frame_after_frame_settles_a_person_walking_past_does_not():
     from robotapp.perception.maps import ObstacleMemory
     mem = ObstacleMemory(500, memory_s=5.0, in_view_s=5.0, cell_m=0.15, min_frames=2, settled_frames=8)
