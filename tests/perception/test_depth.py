@@ -220,10 +220,11 @@ def test_obstacle_memory_needs_two_frames_and_forgets():
 
 def test_with_memory_travel_what_is_out_of_view_ages_by_the_way_travelled_not_by_the_clock():
     # creeping at 0.2 m/s past a post beside the body: by the clock (1 s) it is forgotten while
-    # still beside the robot; by travel (1 s per 1 m) only once the robot is a metre on
+    # still beside the robot; by travel (1 s per 1 m) only once the robot is a metre on; and
+    # never sooner than by the clock (1 s per 0.1 m would be 0.1 m)
     from robotapp.perception.maps import ObstacleMemory
     post = np.array([[0.0, 0.45], [0.02, 0.46]])
-    for travel_mps, forgotten_after_m in ((0.0, 0.2), (1.0, 1.0)):
+    for travel_mps, forgotten_after_m in ((0.0, 0.2), (1.0, 1.0), (0.1, 0.2)):
         mem = ObstacleMemory(100, memory_s=1.0, in_view_s=0.5, cell_m=0.15, min_frames=2, travel_mps=travel_mps)
         mem.add(post, 0)
         mem.add(post, 33_000_000)
