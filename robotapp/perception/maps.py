@@ -34,10 +34,11 @@ class ObstacleMemory:
     many frames saw it and when last. Cells out of view are kept for `memory_s` (the robot
     passes beside what it saw; with `travel_mps`, while fresh depth comes, that is counted in
     the way travelled, `travel_mps` metres a second, never faster than the clock); in view
-    only for `memory_in_view_s` while fresh depth arrives (what moved away is forgotten). Temporal filtering: a cell counts as an obstacle once
-    `min_frames` frames saw it; a mismatched vector rarely lands in the same place twice, a
-    real surface does frame after frame; one seen `settled_frames` times (or touched) is
-    taken for something that stays there (a person walking past fills a cell for a few frames)."""
+    only for `memory_in_view_s` while fresh depth arrives (what moved away is forgotten).
+    Temporal filtering: a cell counts as an obstacle once `min_frames` frames saw it; a
+    mismatched vector rarely lands in the same place twice, a real surface does frame after
+    frame; one seen `settled_frames` times (or touched) is taken for something that stays there
+    (a person walking past fills a cell for a few frames)."""
 
     def __init__(self, capacity: int, memory_s: float, in_view_s: float, cell_m: float = 0.15,
                  min_frames: int = 2, settled_frames: int | None = None, travel_mps: float = 0.0):
