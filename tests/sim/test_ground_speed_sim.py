@@ -85,7 +85,7 @@ def _forward_board(tmp_path) -> str:
 
 @pytest.mark.slow
 def test_terrain_ground_camera_on_seed_003s_grid(tmp_path):
-    r = SimRun(SimOptions(scenario="terrain", out_dir=str(tmp_path), progress=False)).run()
+    r = SimRun(SimOptions(scenario="terrain", out_dir=str(tmp_path), progress=False, speech="text")).run()
     gs = r["ground_speed"]
     assert gs["samples"] > 2500
     assert gs["mean_abs_rel_error"] <= 0.005
@@ -94,7 +94,7 @@ def test_terrain_ground_camera_on_seed_003s_grid(tmp_path):
 @pytest.mark.slow
 def test_terrain_forward_camera_and_a_20_percent_slip(tmp_path):
     r = SimRun(SimOptions(scenario="terrain-forward", board=_forward_board(tmp_path), out_dir=str(tmp_path),
-                          progress=False)).run()
+                          progress=False, speech="text")).run()
     gs = r["ground_speed"]
     assert gs["samples"] > 500
     assert gs["mean_abs_rel_error"] <= 0.01

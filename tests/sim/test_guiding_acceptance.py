@@ -2,7 +2,9 @@
 scored by robotapp.simrun against the world's truth (the robot itself never reads it).
 
 Short runs that show the behaviour (a few tens of simulated seconds each, one run per
-scenario shared by the tests that read it); the full-length runs are marked slow. Timings
+scenario shared by the tests that read it); the full-length runs are marked slow. The
+scripted phrases reach the robot as text (speech="text"), so that guidance is measured from
+the script's own times; the recogniser's path is tests/sim/test_speech_sim.py. Timings
 (tick_ms_*) are benchmarks and are not asserted here: see `robotapp sim --realtime`."""
 from __future__ import annotations
 
@@ -23,7 +25,8 @@ def report(scenario: str, duration_s: float, tmp_path_factory) -> dict:
     key = (scenario, duration_s)
     if key not in _runs:
         out = tmp_path_factory.mktemp(scenario)
-        _runs[key] = SimRun(SimOptions(scenario=scenario, duration_s=duration_s, out_dir=str(out), progress=False)).run()
+        _runs[key] = SimRun(SimOptions(scenario=scenario, duration_s=duration_s, out_dir=str(out), progress=False,
+                                       speech="text")).run()
     return _runs[key]
 
 

@@ -17,7 +17,8 @@ pytestmark = [pytest.mark.slow]
 @pytest.fixture(scope="module", params=["open-space-person", "crossing"])
 def report(request, tmp_path_factory):
     out = tmp_path_factory.mktemp(request.param)
-    return SimRun(SimOptions(scenario=request.param, duration_s=20.0, out_dir=str(out), progress=False)).run()
+    return SimRun(SimOptions(scenario=request.param, duration_s=20.0, out_dir=str(out), progress=False,
+                             speech="text")).run()    # guidance from the script's times
 
 
 def test_people_are_given_way_without_contact(report):

@@ -190,3 +190,23 @@ def test_a_stop_ready_just_after_a_tick_is_not_counted_late_by_the_report():
     late = [(t, (0.0, 0.0) if t >= ticks[102] else (2.0, 2.0)) for t in ticks]
     (stop,) = speech_report(log, events, late, t0)["phrases"]
     assert stop["ticks_late"] == 1 and stop["zero_speed_s"] == s(ticks[102])
+
+
+def test_the_sim_board_hears_the_user_through_the_recogniser(voice, tmp_path):
+    """boards/sim.toml's default (what scripts/sim runs): doorway's "go" is spoken and decoded,
+    asked for again if the recogniser rejects it, and the robot guides on the command it heard."""
+    r = SimRun(SimOptions(scenario="doorway", duration_s=8.0, out_dir=str(tmp_path), progress=False)).run()
+    speech = r["speech"]
+    assert speech["path"] == "recogniser"
+    assert speech["recognised_first_time"] + speech["recognised_with_repeats"] == speech["phrases_scripted"] == 1
+    heard = [p for p in speech["phrases"] if p["command"] == "go"]
+    assert len(heard) == 1
+    kinds = [(e["kind"], e.get("name") or e.get("mode")) for e in r["events"]]
+    i = kinds.index(("command", "go"))
+    assert ("mode", "guiding") in kinds[i:]
+    t_go = r["events"][i]["t_s"]
+    assert t_go == pytest.approx(heard[0]["handled_s"], abs=1e-3)
+    if heard[0]["repeat"]:       # a rejection was answered before the user said it again
+        said = [e["text"] for e in r["events"] if e["kind"] == "say" and e["t_s"] < heard[0]["start_s"]]
+        assert any("say that again" in t for t in said)
+    assert r["outcome"]["distance_m"] > 0.3
