@@ -198,7 +198,7 @@ def test_the_sim_board_hears_the_user_through_the_recogniser(voice, tmp_path):
     r = SimRun(SimOptions(scenario="doorway", duration_s=8.0, out_dir=str(tmp_path), progress=False)).run()
     speech = r["speech"]
     assert speech["path"] == "recogniser"
-    assert speech["recognised_first_time"] + speech["recognised_with_repeats"] == speech["phrases_scripted"] == 1
+    assert speech["recognised_with_repeats"] == speech["phrases_scripted"] == 1      # the first time or again
     heard = [p for p in speech["phrases"] if p["command"] == "go"]
     assert len(heard) == 1
     kinds = [(e["kind"], e.get("name") or e.get("mode")) for e in r["events"]]
