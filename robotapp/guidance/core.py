@@ -53,6 +53,10 @@ class Guidance:
         self.target_heading_rad: float | None = None
         self._spin = False                             # turning on the spot to the goal
         self._aside_line: tuple[float, float, float] | None = None   # (x, y, heading): the way before a step aside
+        # the goal while its way was last open (odometry frame), and where the robot was when
+        # its way opened again (None: still blocked); with [guide] goal_hold
+        self._goal_before_block: float | None = None
+        self._goal_open_xy: tuple[float, float] | None = None
         self._last_ns: int | None = None
         self._blocked_since: int | None = None
         self._block_say_ns: int | None = None           # when this block is to be said, if it holds
@@ -92,6 +96,7 @@ class Guidance:
         self.goal_heading_rad = wrap_angle(base + delta)
         self._spin = direction == "around"
         self._aside_line = None
+        self._goal_before_block = self._goal_open_xy = None
         self.free.reset()
         self._say(f"turning {direction}", PRIORITY_NAVIGATION, now_ns, "turn")
         self._vibrate("turn", now_ns)
@@ -245,7 +250,7 @@ class Guidance:
                 self.target_heading_rad = new_target
                 reason = "creeping"
         if v_meas_mps > gc.min_speed_mps * 0.75 and (choice is None or choice.safe) and self._aside_line is None:
-            self._relax_goal(heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
+            self._relax_goal(percept, heading, dt)     # only while it walks: turning on the spot is no new 'straight on'
         self._blocked_since = None
         self._block_say_ns = None
         self._blocked_turned = False
@@ -293,14 +298,47 @@ class Guidance:
             return 0.0
         return -math.atan2(off, gc.aside_rejoin_m)
 
-    def _relax_goal(self, heading: float, dt: float) -> None:
+    def _goal_way_open(self, percept, goal_rad: float, heading: float) -> bool:
+        """Nothing seen in the way of goal_rad for goal_hold_clear_m, and its floor seen free
+        enough to walk."""
+        gc = self.gc
+        rel = wrap_angle(goal_rad - heading)
+        if self.free.clearance(percept.memory_points, rel) < gc.goal_hold_clear_m:
+            return False
+        seen = self.free.seen(getattr(percept, "free_points", None), rel)
+        return seen is None or seen >= self.free.safe_clearance_m()
+
+    def _relax_goal(self, percept, heading: float, dt: float) -> None:
         """The way the user wants to go follows the way the building lets them go: when the
         robot has turned to follow a corridor or round a corner, that becomes the new
-        'straight on' after goal_relax_s (a voice turn sets it at once)."""
+        'straight on' after goal_relax_s (a voice turn sets it at once). With goal_hold it
+        relaxes only while its own way is blocked; and when the way it had before the block is
+        open again (less than goal_restore_max_deg back, within goal_restore_within_m of where
+        the goal's way opened), the block was a passing one (a person, a post) and the goal
+        returns to what it was: relaxing toward each avoidance's heading adds up (session 18's
+        step aside, on `sidewalk` seed 0, led the user onto the road that way)."""
+        gc = self.gc
         if self.goal_heading_rad is None or self._spin:
             return
-        k = min(1.0, dt / self.gc.goal_relax_s)
-        self.goal_heading_rad = wrap_angle(self.goal_heading_rad + k * wrap_angle(heading - self.goal_heading_rad))
+        goal, before = self.goal_heading_rad, self._goal_before_block
+        if gc.goal_hold and self._goal_way_open(percept, goal, heading):
+            if before is None:
+                return
+            if self._goal_open_xy is None:
+                self._goal_open_xy = self._xy
+            walked = math.dist(self._xy, self._goal_open_xy)
+            if abs(wrap_angle(before - goal)) > math.radians(gc.goal_restore_max_deg) or walked > gc.goal_restore_within_m:
+                self._goal_before_block = self._goal_open_xy = None       # the new way is the way on
+            elif self._goal_way_open(percept, before, heading):
+                self.goal_heading_rad = before
+                self._goal_before_block = self._goal_open_xy = None
+            return
+        if gc.goal_hold:
+            self._goal_open_xy = None
+            if before is None:
+                self._goal_before_block = goal
+        k = min(1.0, dt / gc.goal_relax_s)
+        self.goal_heading_rad = wrap_angle(goal + k * wrap_angle(heading - goal))
 
     def _announce(self, now_ns: int, new_target: float, heading: float, prev_rel: float, percept) -> float:
         """Turns are announced before they happen: a big new turn is said and vibrated, and

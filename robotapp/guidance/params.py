@@ -30,6 +30,11 @@ class GuideConfig:
     goal_weight: float = setting(0.6, ge=0, doc="preference for the goal heading, per radian off it")
     steer_cost: float = setting(0.06, ge=0, doc="score cost of changing the heading by two grid steps or more")
     goal_relax_s: float = setting(4.0, gt=0, doc="the goal heading follows the robot's heading with this time constant")
+    goal_hold: bool = setting(False, doc="... only while its own way is blocked, and back to what it was once the block has passed "
+                              "(Guidance._relax_goal; opt-in: README, session 19)")
+    goal_hold_clear_m: float = setting(3.0, gt=0, doc="... blocked: an obstacle nearer than this along it (at most lookahead_m), or its floor not seen free")
+    goal_restore_max_deg: float = setting(30.0, ge=0, le=90, doc="a goal relaxed by no more than this returns to what it was when that way is open again")
+    goal_restore_within_m: float = setting(4.0, ge=0, doc="... within this walk from where the relaxed goal's way opened")
     aside_rejoin_m: float = setting(3.0, gt=0, doc="after a step aside the robot returns to the line it walked, aiming at it this far ahead")
     aside_rejoin_tolerance_m: float = setting(0.2, gt=0, doc="... until it is this near the line")
     aside_rejoin_max_m: float = setting(20.0, gt=0, doc="... or has walked this far along it (the way there is blocked: walk on from where it is)")

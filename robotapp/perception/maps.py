@@ -54,6 +54,7 @@ class ObstacleMemory:
         self.t_ns = np.zeros(capacity, np.int64)
         self.frames = np.zeros(capacity, np.int32)
         self.key = np.zeros(capacity, np.int64)
+        self.top_m = np.full(capacity, np.inf)     # the highest point seen in the cell (inf: not known, a contact)
         self._slot: dict[int, int] = {}
         self._i = 0
         self._last_expire_ns: int | None = None
@@ -75,13 +76,20 @@ class ObstacleMemory:
         ij = np.floor(xy / self.cell_m).astype(np.int64)
         return ((ij[:, 0] & 0xFFFFFFF) << 28) | (ij[:, 1] & 0xFFFFFFF)
 
-    def add(self, xy_odom: np.ndarray, t_ns: int, certain: bool = False) -> None:
-        """Evidence of this frame; `certain` (a contact, not a view) counts as settled at once."""
-        xy_odom = xy_odom[np.isfinite(xy_odom).all(axis=1)] if len(xy_odom) else xy_odom
+    def add(self, xy_odom: np.ndarray, t_ns: int, certain: bool = False, height_m: np.ndarray | None = None) -> None:
+        """Evidence of this frame; `certain` (a contact, not a view) counts as settled at once.
+        height_m: each point's height over the floor (None: not known)."""
+        if height_m is None:
+            height_m = np.full(len(xy_odom), np.inf)
+        if len(xy_odom):
+            ok = np.isfinite(xy_odom).all(axis=1)
+            xy_odom, height_m = xy_odom[ok], np.asarray(height_m, float)[ok]
         if len(xy_odom) == 0:
             return
         keys = self._keys(xy_odom)
         ukeys, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+        top = np.full(ukeys.size, -np.inf)
+        np.maximum.at(top, inv, np.where(np.isnan(height_m), np.inf, height_m))
         # the per-cell sums in point order, as np.add.at adds them (the same bits), by bincount
         mean = stack_columns(np.bincount(inv, xy_odom[:, 0], ukeys.size), np.bincount(inv, xy_odom[:, 1], ukeys.size))
         mean /= cnt[:, None]
@@ -90,7 +98,7 @@ class ObstacleMemory:
         born: list[int] = []              # slots that come alive
         odd = False                       # a non-finite x written: its slot counts as dead
         # a few dozen cells a frame: Python floats, not 2-element arrays (the same operations)
-        for k, (mx, my) in zip(ukeys.tolist(), mean.tolist()):
+        for k, (mx, my), tz in zip(ukeys.tolist(), mean.tolist(), top.tolist()):
             j = self._slot.get(k)
             if j is not None and alive[j]:
                 x, y = self.xy[j].tolist()
@@ -98,6 +106,7 @@ class ObstacleMemory:
                 self.xy[j] = (x, y + 0.3 * (my - y))
                 self.frames[j] = max(self.frames[j] + 1, self.settled_frames if certain else 0)
                 self.t_ns[j] = t_ns
+                self.top_m[j] = max(self.top_m[j], tz)
             else:
                 j = self._i
                 self._i = (self._i + 1) % self.capacity
@@ -109,6 +118,7 @@ class ObstacleMemory:
                 self.xy[j] = (mx, my)
                 self.frames[j] = self.settled_frames if certain else 1
                 self.t_ns[j] = t_ns
+                self.top_m[j] = tz
                 self.key[j] = k
                 self._slot[k] = j
             if math.isfinite(x):
@@ -157,19 +167,82 @@ class ObstacleMemory:
         if fresh:
             dead |= in_view & (age > self.in_view_ns)
         if dead.any():
-            gone = idx[dead]
-            for k in self.key[gone].tolist():
-                self._slot.pop(k, None)
-            self.xy[gone] = np.nan
-            self.frames[gone] = 0
-            alive = self._alive
-            for j in gone.tolist():
-                alive[j] = 0
+            self._remove(idx[dead])
             kept = ~dead
             idx, r = idx[kept], r[kept]
-            self._live = idx
         # points_robot at this pose takes these rows (to_robot works row by row: the same bits)
         self._robot = (pose, r)
+
+    def _remove(self, gone: np.ndarray) -> None:
+        """Forget these slots (a subset of _live, in its order)."""
+        for k in self.key[gone].tolist():
+            self._slot.pop(k, None)
+        self.xy[gone] = np.nan
+        self.frames[gone] = 0
+        alive = self._alive
+        for j in gone.tolist():
+            alive[j] = 0
+        self._live = self._live[np.isin(self._live, gone, invert=True)]
+        self._robot = None
+
+    def see_through(self, floor_robot_m: np.ndarray, pose: tuple[float, float, float], cam_m: np.ndarray,
+                    margin_m: float, depth_ratio: float = 2.0) -> int:
+        """Free-space evidence against what is remembered: a floor point seen this frame beyond a
+        cell, along the same line of sight, whose ray passes over the cell lower than the highest
+        point seen there (by margin_m) could not have been seen if that thing stood there; but
+        the floor must lie beyond depth_ratio times the cell's range (a real thing's depth, from
+        flow, can be half its true range: crate-gap's crates, 1.06 m off, read 0.55 m, and the
+        floor truly seen in front of them would have erased them) and within a quarter cell
+        of its line of sight (floor seen past a thing's edge, through a gap). Such
+        a cell loses one frame of its count (and is forgotten at 0): a phantom of one or two
+        frames' mismatched flow goes within a frame or two of being looked through; a low
+        thing the ray passes over is not touched, nor a settled cell (a wall seen for long, a
+        contact), nor one whose height is not known. Returns the cells forgotten."""
+        idx = self._live
+        if idx.size == 0 or len(floor_robot_m) == 0:
+            return 0
+        young = self.frames[idx] < self.settled_frames
+        young &= np.isfinite(self.top_m[idx])
+        if not young.any():
+            return 0
+        cand = idx[young]
+        r = to_robot(self.xy[cand], pose)
+        cx, cy, cam_h = float(cam_m[0]), float(cam_m[1]), float(cam_m[2])
+        d = np.hypot(r[:, 0] - cx, r[:, 1] - cy)
+        b = np.arctan2(r[:, 1] - cy, r[:, 0] - cx)
+        fd = np.hypot(floor_robot_m[:, 0] - cx, floor_robot_m[:, 1] - cy)
+        fb = np.arctan2(floor_robot_m[:, 1] - cy, floor_robot_m[:, 0] - cx)
+        order = np.argsort(fb, kind="stable")
+        fb, fd = fb[order], fd[order]
+        # the floor hidden by a thing of height top at range d lies from its foot out to where
+        # the ray over its top meets the floor (for ever if it is as tall as the camera)
+        top = self.top_m[cand] - margin_m
+        with np.errstate(divide="ignore"):
+            shadow = np.where(top >= cam_h, np.inf, d / np.maximum(1.0 - top / cam_h, 1e-9))
+        start = depth_ratio * d + self.cell_m
+        near = (shadow > start) & (start < fd.max())
+        # the floor points along each cell's line of sight (bearings within the image, no
+        # wrap-around): pairs by the sorted bearings
+        half = np.arctan2(self.cell_m / 4, np.maximum(d, 1e-6))
+        lo = np.searchsorted(fb, b - half, "right")
+        hi = np.searchsorted(fb, b + half, "left")
+        n = np.where(near, np.maximum(hi - lo, 0), 0)
+        if n.sum() == 0:
+            return 0
+        cell = np.repeat(np.arange(cand.size), n)
+        k = np.arange(cell.size) - np.repeat(np.cumsum(n) - n, n) + np.repeat(lo, n)
+        inside = (fd[k] > start[cell]) & (fd[k] < shadow[cell])
+        hidden = np.zeros(cand.size, bool)
+        hidden[cell[inside]] = True
+        hit = cand[hidden]
+        if hit.size == 0:
+            return 0
+        self.frames[hit] -= 1
+        gone = hit[self.frames[hit] <= 0]
+        if gone.size:
+            self._remove(gone)
+        self._robot = None
+        return int(gone.size)
 
     def points_robot(self, pose: tuple[float, float, float], confirmed: bool = True,
                      settled: bool = False) -> np.ndarray:

@@ -88,6 +88,13 @@ class PerceptionConfig:
     confirm_frames: int = setting(2, ge=1, le=10, doc="... this many frames saw a point in its cell")
     settled_frames: int = setting(8, ge=1, le=1000, doc="... and this many make it settled: a wall, not a person "
                                   "walking past (only settled cells make the robot back out of a place it is hemmed in)")
+    see_through: bool = setting(False, doc="a remembered obstacle cell that floor seen beyond it, along the same line "
+                                "of sight, shows was not there (the ray passes below the highest point seen in it) loses a "
+                                "frame of its count each time (maps.ObstacleMemory.see_through); settled cells excepted. "
+                                "Opt-in: over seeds 0-8 more runs reach success but doorway seed 0 does not (README)")
+    see_through_margin_m: float = setting(0.05, ge=0, doc="... the ray at least this much below that point")
+    see_through_depth_ratio: float = setting(2.0, ge=1, doc="... and the floor point beyond this many times the cell's range "
+                                             "(flow depth errors: a real thing read at half its range is kept)")
     histogram_columns: int = setting(35, ge=7, doc="columns of the safety distribution histogram")
     histogram_span_deg: float = setting(70.0, gt=0, lt=180, doc="angular span of the histogram")
     histogram_depth_bins: int = setting(16, ge=2)
