@@ -41,6 +41,7 @@ class Walk:
 
 
 def test_without_goal_hold_it_relaxes_toward_any_heading_walked():
+    """The default: the same walk as below, and the goal follows the heading walked."""
     w = Walk()
     w.g.gc = GC_DEFAULT
     assert w.ticks(150, -0.3) < -0.15
@@ -48,8 +49,9 @@ def test_without_goal_hold_it_relaxes_toward_any_heading_walked():
 
 def test_the_goal_holds_while_its_way_is_open():
     """Walking 17 degrees off the goal for 5 s with nothing in the goal's way (the chooser's
-    choice, a weave): straight on stays what it was (before, it relaxed toward any heading
-    walked, and the relaxations added up: `sidewalk` walked its user onto the road)."""
+    choice, a weave): straight on stays what it was (without goal_hold it relaxes toward any
+    heading walked, and the relaxations add up: with session 18's step aside, `sidewalk`
+    seed 0 walked its user onto the road)."""
     assert Walk().ticks(150, -0.3) == 0.0
 
 
