@@ -79,17 +79,20 @@ class ObstacleMemory:
     def add(self, xy_odom: np.ndarray, t_ns: int, certain: bool = False, height_m: np.ndarray | None = None) -> None:
         """Evidence of this frame; `certain` (a contact, not a view) counts as settled at once.
         height_m: each point's height over the floor (None: not known)."""
-        if height_m is None:
-            height_m = np.full(len(xy_odom), np.inf)
         if len(xy_odom):
             ok = np.isfinite(xy_odom).all(axis=1)
-            xy_odom, height_m = xy_odom[ok], np.asarray(height_m, float)[ok]
+            xy_odom = xy_odom[ok]
+            if height_m is not None:
+                height_m = np.asarray(height_m, float)[ok]
         if len(xy_odom) == 0:
             return
         keys = self._keys(xy_odom)
         ukeys, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
-        top = np.full(ukeys.size, -np.inf)
-        np.maximum.at(top, inv, np.where(np.isnan(height_m), np.inf, height_m))
+        if height_m is None:                 # the floor memory, a contact: no heights, no per-cell maximum
+            top = np.full(ukeys.size, np.inf)
+        else:
+            top = np.full(ukeys.size, -np.inf)
+            np.maximum.at(top, inv, np.where(np.isnan(height_m), np.inf, height_m))
         # the per-cell sums in point order, as np.add.at adds them (the same bits), by bincount
         mean = stack_columns(np.bincount(inv, xy_odom[:, 0], ukeys.size), np.bincount(inv, xy_odom[:, 1], ukeys.size))
         mean /= cnt[:, None]
@@ -241,7 +244,6 @@ class ObstacleMemory:
         gone = hit[self.frames[hit] <= 0]
         if gone.size:
             self._remove(gone)
-        self._robot = None
         return int(gone.size)
 
     def points_robot(self, pose: tuple[float, float, float], confirmed: bool = True,

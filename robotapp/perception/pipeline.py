@@ -173,10 +173,10 @@ class Perception:
             # depth, with little flow, can be several times too far and put floor seen free
             # behind a wall (open-space-person, seed 2: 1.7 m beyond the hall's wall)
             at = res.floor_xy_m if pc.floor_at_ray else res.xy_robot_m
-            fl = res.floor & res.valid & np.isfinite(at[:, 0])
-            self.free.add(to_odom(at[fl], pose), frame.t_ns)
+            floor = at[res.floor & res.valid & np.isfinite(at[:, 0])]
+            self.free.add(to_odom(floor, pose), frame.t_ns)
             if pc.see_through:
-                self.memory.see_through(at[fl], pose, cam.mount_m, pc.see_through_margin_m,
+                self.memory.see_through(floor, pose, cam.mount_m, pc.see_through_margin_m,
                                         pc.see_through_depth_ratio)
         # without fresh depth nothing replaces the memories: the floor keeps, and so does what is out of view
         self.free.expire(frame.t_ns, pose, cam.hfov_rad / 2, pc.max_range_m, trust, float(cam.mount_m[0]),
