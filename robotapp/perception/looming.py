@@ -53,7 +53,8 @@ ID_BASE = 1_000_000
 class LoomingParams:
     enabled: bool = setting(True, doc="watch the path ahead for someone walking head-on (the looming test)")
     baseline_s: float = setting(0.4, gt=0, le=1.0, doc="flow between the newest frame and the one this long before")
-    run_every: int = setting(1, ge=1, le=30, doc="run on every n-th run of the people detector (in its worker when it has one; every other run is too few hits: sidewalk's walker was tracked too late)")
+    run_every: int = setting(2, ge=1, le=30, doc="run on every n-th run of the people detector (in its worker when it has one), which runs every frame: every other frame, as when the detector ran every other frame (every 4th frame was too few hits: sidewalk's walker was tracked too late; every frame made more false looms of walls seen head-on: doorway seed 0 walked the user into a wall)")
+    max_misses: int = setting(12, ge=0, doc="consecutive runs without its group that drop a confirmed looming track (0.8 s: the test runs every other frame)")
     min_speed_mps: float = setting(0.3, ge=0, doc="only while the robot walks forward at least this fast")
     max_yaw_rad: float = setting(0.15, gt=0, doc="... and turned less than this over the baseline")
     half_width_m: float = setting(1.2, gt=0, doc="the region watched: this far either side of the path ...")
@@ -260,7 +261,8 @@ class LoomingWatch:
     def __init__(self, params: LoomingParams, cam_mount_m: tuple[float, float], tracker: TrackerParams | None = None):
         self.p = params
         self.mount = cam_mount_m
-        self.tracker_params = dataclasses.replace(tracker or TrackerParams(), min_speed_mps=params.min_walker_speed_mps)
+        self.tracker_params = dataclasses.replace(tracker or TrackerParams(), min_speed_mps=params.min_walker_speed_mps,
+                                                  max_misses=params.max_misses)
         self.reset()
 
     def reset(self) -> None:

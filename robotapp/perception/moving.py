@@ -33,7 +33,8 @@ Per frame (current image `gray`, previous `prev_gray`, robot motion between them
    `tall_height_m` are tall structure and removed; beyond `max_range_m` removed.
    The gate (eq. 10) runs only where it can flag something: the floor test on the rows
    below the horizon, the segment test inside the region of interest.
-7. Moving pixels -> opening -> connected blobs (min area) -> a position on the floor each
+7. Moving pixels -> opening -> connected blobs (min area), cut where their foot row steps in
+   range (two objects side by side in the image at different ranges) -> a position on the floor each
    (robot frame, with a covariance; monocular: the foot found in the two images near the
    blob's lowest rows, by whether the object's motion or the floor's explains each pixel
    better (the dense flow smooths the two into each other over several px, a 1.5 m error
@@ -97,7 +98,7 @@ class MovingParams:
     dis_finest_scale: int | None = setting(1, doc="DIS: finest pyramid level (0: the work image itself; the fast preset's 2 smears a person's motion ~4 px onto the floor, misplacing its foot; 1 smears a person 6 m away, ~12 px wide at scale 0.5, into the background: a head-on walker's expansion reads as a static thing's, 1.2 px for its 2.1 px at its head; column_test needs 0); None: the preset's")
     scale: float = setting(0.5, gt=0.1, le=1.0, doc="work on images resized by this factor (cost)")
     frame_stride: int = setting(3, ge=1, le=10, doc="flow between a frame and the one this many runs before (parallax)")
-    run_every: int = setting(2, ge=1, le=10, doc="run the detector on every n-th frame; tracks are carried between (cost)")
+    run_every: int = setting(1, ge=1, le=10, doc="run the detector on every n-th frame; tracks are carried between (cost; at 2 a person is confirmed later: frame recall over crossing and open-space-person, seeds 0-2, 0.53 at 2 against 0.70 at 1)")
     worker: bool = setting(False, doc="run the detector in a child process, on another core (worker.py): its tracks come one frame later")
     worker_timeout_s: float = setting(1.0, gt=0, doc="worker: a run not answered this long after the frame it was due is a fault of the people detector")
     max_gap_s: float = setting(0.5, gt=0, doc="a longer gap between frames resets the detector and its tracks")
@@ -136,6 +137,9 @@ class MovingParams:
     border_px: int = setting(6, ge=0, doc="image border without trusted flow")
     min_blob_area_px: int = setting(40, ge=1, doc="least blob area (at scale 1)")
     merge_distance_m: float = setting(0.6, ge=0, doc="blobs closer than this on the floor are one object")
+    split_range_ratio: float = setting(1.5, ge=0, doc="monocular: a group of moving pixels is cut where its foot (lowest row per column) steps by this ratio in floor range, an object beside a farther one (0: off)")
+    split_window_px: int = setting(8, ge=2, doc="... the step judged on the median foot of this many columns either side (each piece at least twice as wide), px of the full image")
+    split_min_rows_px: float = setting(8.0, ge=0, doc="... and only a step of at least this many rows, px of the full image (near the horizon a row or two is a large ratio in range)")
     object_depth_offset_m: float = setting(0.15, ge=0, doc="from the seen surface back to the object's centre")
     range_sigma_rel: float = setting(0.08, ge=0, doc="relative range sigma of a blob position")
     contact_method: Literal["bottom", "d2", "contact"] = setting("bottom", doc="monocular blob position: its lowest rows, the d^2 step below it, or the floor-contact rows of its columns")
@@ -278,6 +282,13 @@ def _rz(a: float) -> np.ndarray:
 def _rx(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _piece_stats(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """A group of pixels' box and area in the layout of cv2.connectedComponentsWithStats' rows
+    (CC_STAT_LEFT, TOP, WIDTH, HEIGHT, AREA)."""
+    x0, y0 = int(xs.min()), int(ys.min())
+    return np.array([x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1, xs.size])
 
 
 class CameraGeometry:
@@ -998,15 +1009,19 @@ class MovingObjectDetector:
     def _blobs(self, mask, d2, known, rho_g, rho_contact, d2_floor=None, contact_row=None, view_bottom=None,
                view=None) -> list[Blob]:
         p, g = self.p, self.geom
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        n, labels, comp_stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
         min_area = max(1, int(round(p.min_blob_area_px * p.scale * p.scale)))
         inv = 1.0 / p.scale
-        raw = []
+        pieces = []
         for k in range(1, n):
-            area = int(stats[k, cv2.CC_STAT_AREA])
-            if area < min_area:
+            if int(comp_stats[k, cv2.CC_STAT_AREA]) < min_area:
                 continue
             ys, xs = np.nonzero(labels == k)
+            pieces.extend(self._split_at_foot_steps(xs, ys, min_area) if p.split_range_ratio > 0 else [(xs, ys)])
+        raw = []
+        stats = np.array([_piece_stats(xs, ys) for xs, ys in pieces]).reshape(-1, 5)
+        for k, (xs, ys) in enumerate(pieces):
+            area = int(stats[k][cv2.CC_STAT_AREA])
             uc = float(np.median(xs))
             kn = known[ys, xs]
             pos = far_pos = None
@@ -1135,7 +1150,7 @@ class MovingObjectDetector:
                     y = foot[1] + fy_ / rf * p.object_depth_offset_m
                 s_r = max(s_r, radial[2])
                 cov = J @ np.diag([s_r * s_r, s_b * s_b]) @ J.T
-            raw.append(dict(area=area, bbox=(x0, y0, x1, y1), cent=(float(cents[k][0]), float(cents[k][1])),
+            raw.append(dict(area=area, bbox=(x0, y0, x1, y1), cent=(float(xs.mean()), float(ys.mean())),
                             pos=np.array([x, y]), cov=cov, d2=float(np.mean(d2[ys, xs])), radial=radial))
         # merge blobs of one object (legs and torso, fragments): union-find on floor distance
         parent = list(range(len(raw)))
@@ -1179,6 +1194,53 @@ class MovingObjectDetector:
                               radial_mps=None if radial is None else radial[0],
                               radial_sigma_mps=0.0 if radial is None else radial[1]))
         return blobs
+
+    def _split_at_foot_steps(self, xs, ys, min_area: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """One connected group of moving pixels may hold several objects side by side in the
+        image at different ranges (a walker passing behind a nearer one, two people the dense
+        flow's smear joins): where the group's lowest row per column (its foot on the floor)
+        steps by at least `split_min_rows_px` and by `split_range_ratio` in floor range, it is
+        cut into pieces by columns, each then placed by its own foot. A step is judged on the
+        median foot row of `split_window_px` columns either side (a person's foot row is flat
+        across its width), and every piece is at least twice that wide (the smear's rounded
+        corners at a group's sides are no object of their own). The blob merge after this
+        joins pieces that still land within merge_distance_m of each other."""
+        p, g = self.p, self.geom
+        x_min = int(xs.min())
+        bottom = np.full(int(xs.max()) - x_min + 1, -1)
+        np.maximum.at(bottom, xs - x_min, ys)
+        w = max(2, int(round(p.split_window_px * p.scale)))
+        if bottom.size < 4 * w:
+            return [(xs, ys)]
+        min_rows = p.split_min_rows_px * p.scale
+        seen = bottom >= 0
+        rows = np.where(seen, bottom, np.nan).astype(float)
+        rho = np.where(seen, g.rho_floor[np.clip(bottom, 0, g.height - 1), np.arange(bottom.size) + x_min], np.nan)
+        steps = []
+        for i in range(2 * w, bottom.size - 2 * w + 1):          # a cut before column i
+            if not (seen[i - w:i].any() and seen[i:i + w].any()):
+                continue
+            ra, rb = np.nanmedian(rows[i - w:i]), np.nanmedian(rows[i:i + w])
+            if abs(ra - rb) < min_rows:
+                continue
+            a, b = float(np.nanmedian(rho[i - w:i])), float(np.nanmedian(rho[i:i + w]))
+            hi, lo = max(a, b), min(a, b)
+            # rho 0: a foot above the horizon (no floor to place it by) is far
+            ratio = hi / lo if lo > 0 else (np.inf if hi > 0 else 1.0)
+            if ratio >= p.split_range_ratio:
+                steps.append((abs(ra - rb), i))
+        cuts: list[int] = []
+        for _, i in sorted(steps, reverse=True):          # the largest steps first
+            if all(abs(i - c) >= 2 * w for c in cuts):
+                cuts.append(i)
+        if not cuts:
+            return [(xs, ys)]
+        edges = [0] + sorted(cuts) + [bottom.size]
+        rel = xs - x_min
+        pieces = [(xs[sel], ys[sel]) for sel in ((rel >= c0) & (rel < c1) for c0, c1 in zip(edges[:-1], edges[1:]))]
+        if any(px.size < min_area for px, _ in pieces):
+            return [(xs, ys)]           # a sliver: too little to place an object by; the group stays whole
+        return pieces
 
     def _radial(self, xs, ex: float):
         """A blob the column test flagged (most of its columns): its radial velocity over the

@@ -38,7 +38,7 @@ class TrackerParams:
     min_speed_mps: float = setting(0.3, ge=0, doc="a track is confirmed only once it moves over the ground this fast")
     speed_gate_chi2: float = setting(4.6, ge=0, doc="... and its velocity differs from zero by this d^2 (2 dof); or it passes the history test")
     tentative_max_misses: int = setting(1, ge=0, doc="misses that drop a track not yet confirmed")
-    max_misses: int = setting(12, ge=0, doc="consecutive misses that drop a confirmed track")
+    max_misses: int = setting(24, ge=0, doc="consecutive misses (runs) that drop a confirmed track (0.8 s of the people detector's runs, every frame)")
     max_position_sigma_m: float = setting(1.5, gt=0, doc="drop a coasting track whose position is this uncertain")
     history_s: float = setting(1.5, gt=0, doc="the history test looks back this far over the track's detections")
     history_min_speed_mps: float = setting(0.2, ge=0, doc="... and confirms a track that moved from there significantly faster than this on average")

@@ -16,7 +16,7 @@ def test_every_stage_is_timed_and_the_detector_ran():
     for stage in bench_tick.STAGES:
         assert math.isfinite(r[stage]) and r[stage] >= 0, stage
     assert r["vectors"] > 20
-    # the detector runs on every run_every-th frame (2 by default) of the 9 after warm-up
+    # the detector runs on every run_every-th frame (every frame by default) of the 9 after warm-up
     assert r["moving_runs"] >= 3
 
 

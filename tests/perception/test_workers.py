@@ -45,13 +45,14 @@ def _same_tracks(a, b):
 
 @pytest.fixture
 def stage():
-    s = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=5.0))
+    # every other frame: the frames between runs check the carried tracks too
+    s = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=5.0, run_every=2))
     yield s
     s.close()
 
 
 def test_the_worker_gives_the_inline_results_one_frame_later(stage):
-    inline = MovingStage(CAM.info(), CAM.settings(), MovingParams())
+    inline = MovingStage(CAM.info(), CAM.settings(), MovingParams(run_every=2))
     assert inline.worker is None and stage.worker is not None and stage.detector is None
     prev_inline = None
     runs = 0
@@ -79,8 +80,10 @@ def test_the_looming_test_in_the_worker_gives_the_inline_results_one_frame_later
     from tests.perception.test_moving import _Ego as Straight
     pc, v = PerceptionConfig(), 0.9
     world = World(cylinders=[Cylinder(10.0, 0.3, vx_mps=-1.3, seed=7)], backdrop_radius_m=14.0)
-    inline = MovingStage(CAM.info(), CAM.settings(), MovingParams(), pc)
-    worker = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=5.0), pc)
+    # the detector every other frame: on the frame after a run the worker's result is back
+    # and the inline stage only carries, so the two stages' tracks compare
+    inline = MovingStage(CAM.info(), CAM.settings(), MovingParams(run_every=2), pc)
+    worker = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=5.0, run_every=2), pc)
     rng = np.random.default_rng(0)
     try:
         pending, compared, found = None, 0, 0

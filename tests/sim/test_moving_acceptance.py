@@ -8,9 +8,10 @@ import pytest
 
 from robotapp.simrun import SimOptions, SimRun
 
-# The detection figures are not met yet (20 s of each, seed 0; session 5: crossing precision
-# 0.87, recall 1.0, frame_recall 0.51): that test is marked; the assertions are the
-# acceptance, remove the xfail when they pass. Giving way and telling the user pass.
+# The detection figures are not met yet (20 s of each, seed 0; session 20: crossing precision
+# 0.96, recall 1.0, frame_recall 0.84; open-space-person 1.0, 1.0, 0.83): that test is marked;
+# the assertions are the acceptance, remove the xfail when they pass. Giving way and telling
+# the user pass.
 pytestmark = [pytest.mark.slow]
 
 
