@@ -1207,35 +1207,33 @@ class MovingObjectDetector:
         joins pieces that still land within merge_distance_m of each other."""
         p, g = self.p, self.geom
         x_min = int(xs.min())
+        # a connected group spans its columns without a gap: every column has a lowest row
         bottom = np.full(int(xs.max()) - x_min + 1, -1)
         np.maximum.at(bottom, xs - x_min, ys)
         w = max(2, int(round(p.split_window_px * p.scale)))
-        if bottom.size < 4 * w:
+        n = bottom.size
+        if n < 4 * w:
             return [(xs, ys)]
-        min_rows = p.split_min_rows_px * p.scale
-        seen = bottom >= 0
-        rows = np.where(seen, bottom, np.nan).astype(float)
-        rho = np.where(seen, g.rho_floor[np.clip(bottom, 0, g.height - 1), np.arange(bottom.size) + x_min], np.nan)
-        steps = []
-        for i in range(2 * w, bottom.size - 2 * w + 1):          # a cut before column i
-            if not (seen[i - w:i].any() and seen[i:i + w].any()):
-                continue
-            ra, rb = np.nanmedian(rows[i - w:i]), np.nanmedian(rows[i:i + w])
-            if abs(ra - rb) < min_rows:
-                continue
-            a, b = float(np.nanmedian(rho[i - w:i])), float(np.nanmedian(rho[i:i + w]))
-            hi, lo = max(a, b), min(a, b)
-            # rho 0: a foot above the horizon (no floor to place it by) is far
-            ratio = hi / lo if lo > 0 else (np.inf if hi > 0 else 1.0)
-            if ratio >= p.split_range_ratio:
-                steps.append((abs(ra - rb), i))
+        rho = g.rho_floor[bottom, np.arange(n) + x_min]
+        # medians of the w columns starting at each column; a cut before column i compares the
+        # window ending there (starting at i - w) with the one starting at i
+        med_row = np.median(np.lib.stride_tricks.sliding_window_view(bottom, w), axis=1)
+        med_rho = np.median(np.lib.stride_tricks.sliding_window_view(rho, w), axis=1)
+        i = np.arange(2 * w, n - 2 * w + 1)
+        step_rows = np.abs(med_row[i - w] - med_row[i])
+        hi = np.maximum(med_rho[i - w], med_rho[i])
+        lo = np.minimum(med_rho[i - w], med_rho[i])
+        # rho 0: a foot above the horizon (no floor to place it by) is far
+        far_step = np.where(lo > 0, hi >= p.split_range_ratio * lo, hi > 0)
+        ok = (step_rows >= p.split_min_rows_px * p.scale) & far_step
+        steps = sorted(zip(step_rows[ok].tolist(), i[ok].tolist()), reverse=True)
         cuts: list[int] = []
-        for _, i in sorted(steps, reverse=True):          # the largest steps first
-            if all(abs(i - c) >= 2 * w for c in cuts):
-                cuts.append(i)
+        for _, c_new in steps:                             # the largest steps first
+            if all(abs(c_new - c) >= 2 * w for c in cuts):
+                cuts.append(c_new)
         if not cuts:
             return [(xs, ys)]
-        edges = [0] + sorted(cuts) + [bottom.size]
+        edges = [0] + sorted(cuts) + [n]
         rel = xs - x_min
         pieces = [(xs[sel], ys[sel]) for sel in ((rel >= c0) & (rel < c1) for c0, c1 in zip(edges[:-1], edges[1:]))]
         if any(px.size < min_area for px, _ in pieces):

@@ -73,6 +73,29 @@ def test_the_worker_gives_the_inline_results_one_frame_later(stage):
     assert any(inline.result.confirmed)          # the scene has someone to track
 
 
+def test_every_frame_the_worker_gives_the_frame_befores_inline_result():
+    """The default: the detector runs on every frame, and the worker's result taken on a frame
+    is the inline stage's of the frame before, bit for bit."""
+    inline = MovingStage(CAM.info(), CAM.settings(), MovingParams())
+    worker = MovingStage(CAM.info(), CAM.settings(), MovingParams(worker=True, worker_timeout_s=5.0))
+    assert MovingParams().run_every == 1
+    try:
+        prev, compared = None, 0
+        for f in _frames(30):
+            inline.process(f, _Ego())
+            worker.process(f, _Ego())
+            assert inline.ran == worker.ran == (f.seq > 0) and worker.error is None
+            if prev is not None:
+                res_w = worker.result
+                assert np.array_equal(prev.mask, res_w.mask) and np.array_equal(prev.d2, res_w.d2)
+                _same_tracks(prev.tracks, res_w.tracks)
+                compared += 1
+            prev = inline.result if inline.ran else None
+        assert compared >= 25 and any(inline.result.confirmed)
+    finally:
+        worker.close()
+
+
 def test_the_looming_test_in_the_worker_gives_the_inline_results_one_frame_later():
     """The looming test's flow runs in the people detector's worker: its groups come back one
     frame late, the same as inline, and so do the looming tracks (their tracker is here)."""
