@@ -43,14 +43,16 @@ def test_a_near_and_a_far_object_side_by_side_are_cut_at_the_step():
 
 def test_one_object_with_the_smears_rounded_corners_stays_whole():
     det = detector()
-    # one foot row, its sides' lowest rows rising over 3 columns by 12 rows (the flow's smear)
-    xs, ys = group([(30, 32, 78), (33, 70, 90), (71, 73, 78)])
+    # one foot row (62, ~2.3 m), its sides' lowest rows 3 columns wide up near the horizon (45,
+    # ~7 m: the flow's smear): steps in range and rows large enough to cut, but the pieces
+    # they would leave at the sides are narrower than twice the window (without that rule: 3)
+    xs, ys = group([(30, 32, 45), (33, 70, 62), (71, 73, 45)])
     assert len(det._split_at_foot_steps(xs, ys, min_area=10)) == 1
 
 
 def test_a_step_of_a_row_or_two_near_the_horizon_is_no_cut():
     det = detector()
-    # rows 40 and 42 are ~18 m and ~11 m of floor: a large ratio, but only the smear's jitter
+    # rows 40 and 42 are ~15 m and ~10 m of floor: a large ratio, but only the smear's jitter
     xs, ys = group([(20, 59, 42), (60, 99, 40)])
     assert len(det._split_at_foot_steps(xs, ys, min_area=10)) == 1
 
